@@ -1,0 +1,1 @@
+"""atmo_deploy.hil."""
