@@ -9,7 +9,9 @@ from atmo_deploy.errors import AtmoError, run_cli
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = argparse.ArgumentParser(prog="atmo-bench", description="disturbance and actuator-failure benchmark (issue: bench). Not implemented yet.")
+    parser = argparse.ArgumentParser(
+        prog="atmo-bench", description="push and actuator-failure benchmark. Not implemented yet"
+    )
     parser.parse_args(argv)
     raise AtmoError("not implemented yet in this version")
 

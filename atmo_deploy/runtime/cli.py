@@ -9,7 +9,9 @@ from atmo_deploy.errors import AtmoError, run_cli
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = argparse.ArgumentParser(prog="atmo-deploy", description="fly a policy over MAVLink (issue: fly). Not implemented yet.")
+    parser = argparse.ArgumentParser(
+        prog="atmo-deploy", description="fly a policy over MAVLink. Not implemented yet"
+    )
     parser.parse_args(argv)
     raise AtmoError("not implemented yet in this version")
 

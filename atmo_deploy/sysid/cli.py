@@ -9,7 +9,9 @@ from atmo_deploy.errors import AtmoError, run_cli
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = argparse.ArgumentParser(prog="atmo-sysid", description="identify c_T, c_M, T_m and latency (issue: sysid). Not implemented yet.")
+    parser = argparse.ArgumentParser(
+        prog="atmo-sysid", description="identify c_T, c_M, T_m and latency. Not implemented yet"
+    )
     parser.parse_args(argv)
     raise AtmoError("not implemented yet in this version")
 

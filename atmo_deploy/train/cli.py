@@ -9,7 +9,9 @@ from atmo_deploy.errors import AtmoError, run_cli
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = argparse.ArgumentParser(prog="atmo-train", description="domain-randomised PPO training (issue: train). Not implemented yet.")
+    parser = argparse.ArgumentParser(
+        prog="atmo-train", description="domain-randomised PPO training. Not implemented yet"
+    )
     parser.parse_args(argv)
     raise AtmoError("not implemented yet in this version")
 

@@ -15,6 +15,7 @@ from atmo_deploy.vehicle.mjcf import (
     ACCEL_SENSOR,
     ARM_JOINT,
     BASE_BODY,
+    BASE_CONTACT_SENSOR,
     GYRO_SENSOR,
     MOTOR_NAMES,
     ROTOR_SITES,
@@ -56,6 +57,7 @@ class ModelIndex:
         rotor_sites: site ids of ``rotor1``..``rotor4``.
         gyro, accelerometer, tilt_encoder: sensordata slices.
         wheel_contact: sensordata addresses of each wheel's (found, force xyz) block.
+        base_contact: sensordata address of the base box's (found, force xyz) block.
     """
 
     base_body: int
@@ -72,6 +74,7 @@ class ModelIndex:
     accelerometer: slice
     tilt_encoder: slice
     wheel_contact: tuple[int, ...]
+    base_contact: int
 
     @classmethod
     def of(cls, model: mujoco.MjModel) -> ModelIndex:
@@ -104,6 +107,7 @@ class ModelIndex:
             accelerometer=sensor(ACCEL_SENSOR),
             tilt_encoder=sensor(TILT_SENSOR),
             wheel_contact=tuple(sensor(n).start for n in WHEEL_CONTACT_SENSORS),
+            base_contact=sensor(BASE_CONTACT_SENSOR).start,
         )
 
 

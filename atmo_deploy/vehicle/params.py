@@ -98,7 +98,7 @@ class Simulation:
 
 @dataclass(frozen=True)
 class Vehicle:
-    """All parameters of one vehicle. Load with :func:`load_vehicle`, save with :func:`save_vehicle`."""
+    """All parameters of one vehicle; see :func:`load_vehicle` and :func:`save_vehicle`."""
 
     name: str
     mass: MassProperties
