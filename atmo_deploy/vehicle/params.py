@@ -177,16 +177,19 @@ def _is_vector(annotation: Any) -> bool:
     return typing.get_origin(annotation) is tuple or annotation is tuple
 
 
+_PER_ROTOR = ("thrust_coefficient", "moment_coefficient", "efficiency")
+
+
 def _coerce_value(key: str, value: Any, annotation: Any, source: str) -> Any:
+    field_name = key.rsplit(".", 1)[-1]
     if _is_vector(annotation):
-        if isinstance(value, int | float) and not isinstance(value, bool) and key in (
-            "thrust_coefficient", "moment_coefficient", "efficiency"
-        ):
+        is_scalar = isinstance(value, int | float) and not isinstance(value, bool)
+        if is_scalar and field_name in _PER_ROTOR:
             value = [value] * NUM_ROTORS
         if not isinstance(value, list | tuple):
             raise VehicleError(f"{source}: '{key}' must be a list of numbers, got {value!r}")
         items = tuple(_number(key, item, source) for item in value)
-        expected = _LENGTHS.get(key)
+        expected = _LENGTHS.get(field_name)
         if expected is not None and len(items) != expected:
             raise VehicleError(
                 f"{source}: '{key}' must have {expected} values, got {len(items)}"
