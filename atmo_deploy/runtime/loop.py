@@ -1,7 +1,8 @@
 """The control loop: one controller tick per control period of vehicle time.
 
 Ticks are driven by the ODOMETRY stamps, not by ``sleep``: the first estimate at or after the
-next tick time triggers the tick, and the schedule keeps its phase when samples are lost.
+next tick time triggers the tick; after a lost sample the schedule restarts from the late
+tick, so ticks are never closer than a period.
 Each tick: controller ``act`` on the latest state (ENU/FLU) -> output check -> send ->
 measurements (state age, inference time, tick time) -> log.
 """
@@ -34,8 +35,10 @@ class TickSchedule:
             self.next_s = state_time_s
         if state_time_s < self.next_s - TICK_TOLERANCE_S:
             return False
-        while self.next_s <= state_time_s + TICK_TOLERANCE_S:
-            self.next_s += self.period_s
+        # After a late tick (a lost sample) the schedule restarts from it, so that no two ticks
+        # are less than a period (minus the tolerance) apart, as in training.
+        self.next_s = max(self.next_s + self.period_s,
+                          state_time_s + self.period_s - TICK_TOLERANCE_S)
         return True
 
 
