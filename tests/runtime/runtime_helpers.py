@@ -7,10 +7,6 @@ test needs a controller other than the shipped policy (bad output, envelope).
 
 from __future__ import annotations
 
-import os
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import mujoco

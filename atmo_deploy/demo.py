@@ -1,0 +1,122 @@
+"""`make demo`: the whole loop on a fresh checkout, in a few minutes, saying what it does.
+
+1. ``atmo-sysid fit logs/thrust_stand.csv``: model parameters from a thrust-stand recording.
+2. ``atmo-deploy fly --sim``: the shipped policy (``policies/atmo/``) flies the emulator
+   (``atmo-hil serve``, a separate process on loopback) through the real MAVLink runtime: take-off
+   to 1.25 m, hand-over, morph, land on the wheels; prints the landing report and the log path.
+3. ``atmo-sysid fit`` on that flight log: T_m and latency identified from the flight.
+
+A missing piece (no stand file, no policy) is reported and the demo goes on with the rest.
+Everything is written under ``runs/demo/``. Exit code 0 when the flight landed successfully.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+OUT = REPO / "runs" / "demo"
+STAND_CSV = REPO / "logs" / "thrust_stand.csv"
+POLICY_DIR = REPO / "policies" / "atmo"
+SPEED = 2.0  # vehicle seconds per wall second: a 20 s flight takes about 10 s
+
+
+def _say(text: str) -> None:
+    print(f"\n==> {text}", flush=True)
+
+
+def _tool(name: str) -> list[str]:
+    script = Path(sys.executable).with_name(name)
+    return [str(script)] if script.exists() else [name]
+
+
+def _run(args: list[str], timeout_s: float) -> int:
+    print("$ " + " ".join(str(a) for a in args), flush=True)
+    try:
+        return subprocess.run(args, cwd=REPO, timeout=timeout_s, check=False).returncode
+    except FileNotFoundError:
+        print(f"   {args[0]} is not installed (run make demo from the repository)")
+        return 127
+    except subprocess.TimeoutExpired:
+        print(f"   gave up after {timeout_s:.0f} s")
+        return 124
+
+
+def _policy_file() -> Path | None:
+    for name in ("policy.onnx", "policy.pt"):
+        if (POLICY_DIR / name).is_file() and (POLICY_DIR / "policy.json").is_file():
+            return POLICY_DIR / name
+    return None
+
+
+def _fit_stand() -> None:
+    _say(f"1/3 system identification from the thrust stand: {STAND_CSV.relative_to(REPO)}")
+    if not STAND_CSV.is_file():
+        print(f"   skipped: {STAND_CSV.relative_to(REPO)} is not in this checkout")
+        return
+    code = _run([*_tool("atmo-sysid"), "fit", str(STAND_CSV), "-o", str(OUT / "sysid-stand")],
+                timeout_s=120)
+    if code != 0:
+        print(f"   atmo-sysid fit failed (exit {code}); the demo goes on with the flight")
+
+
+def _fly() -> tuple[Path | None, dict | None]:
+    policy = _policy_file()
+    log, report = OUT / "flight.mcap", OUT / "report.json"
+    args = [*_tool("atmo-deploy"), "fly", "--sim", "--speed", f"{SPEED:g}", "--log", str(log),
+            "--report", str(report)]
+    if policy is not None:
+        _say(f"2/3 flying the shipped policy {policy.relative_to(REPO)} against the emulator "
+             f"(atmo-hil serve, {SPEED:g}x real time): take-off to 1.25 m, hand-over, "
+             "morph, land")
+        args += ["--policy", str(policy)]
+    else:
+        _say("2/3 no shipped policy in policies/atmo/ (train one with atmo-train); flying the "
+             "MPC baseline through the same runtime instead")
+        args += ["--controller", "mpc"]
+    report.unlink(missing_ok=True)
+    code = _run(args, timeout_s=300)
+    result = json.loads(report.read_text()) if report.is_file() else None
+    if result is None:
+        print(f"   the flight did not produce a report (exit {code})")
+    return (log if log.is_file() else None), result
+
+
+def _fit_flight(log: Path | None) -> None:
+    _say("3/3 system identification from the flight log (T_m and latency)")
+    if log is None:
+        print("   skipped: no flight log")
+        return
+    code = _run([*_tool("atmo-sysid"), "fit", str(log), "-o", str(OUT / "sysid-flight")],
+                timeout_s=120)
+    if code != 0:
+        print(f"   atmo-sysid fit on the flight log failed (exit {code})")
+
+
+def main() -> int:
+    """Run the demo; 0 when the flight landed successfully."""
+    started = time.monotonic()
+    OUT.mkdir(parents=True, exist_ok=True)
+    print("atmo-deploy demo: thrust-stand fit -> policy flight against the emulator over "
+          f"MAVLink -> fit from the flight log. Outputs in {OUT.relative_to(REPO)}/", flush=True)
+    _fit_stand()
+    log, report = _fly()
+    _fit_flight(log)
+    _say(f"done in {time.monotonic() - started:.0f} s")
+    if report is not None:
+        verdict = "landed successfully" if report.get("success") else "did not land successfully"
+        print(f"   the flight {verdict}: tilt {report.get('touchdown_tilt_deg')} deg, "
+              f"touchdown {report.get('touchdown_speed')} m/s, "
+              f"{report.get('distance_to_goal')} m from the goal, failsafe "
+              f"{report.get('failsafe')}")
+    if log is not None:
+        print(f"   flight log: {log.relative_to(REPO)}")
+    return 0 if report is not None and report.get("success") else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
