@@ -4,7 +4,10 @@ Ticks are driven by the ODOMETRY stamps, not by ``sleep``: the first estimate at
 next tick time triggers the tick; after a lost sample the schedule restarts from the late
 tick, so ticks are never closer than a period.
 Each tick: controller ``act`` on the latest state (ENU/FLU) -> output check -> send ->
-measurements (state age, inference time, tick time) -> log.
+measurements (state age, inference time, tick time) -> log. For a policy
+(:class:`atmo_deploy.policy.RLController`) the log gets its observation and clipped raw
+action; the inference time is the controller's own ``infer_us`` when it has one, else the
+whole ``act`` call.
 """
 
 from __future__ import annotations
@@ -67,7 +70,10 @@ class ControlLoop:
         self._clock = clock
         self._recorder = recorder
         self._send = send
-        self._layout = str(getattr(controller, "layout", controller.name))
+        metadata = getattr(getattr(controller, "policy", None), "metadata", None) or {}
+        self._layout = str(metadata.get("layout", controller.name))
+        observe = getattr(controller, "observation", None)
+        self._observe = observe if callable(observe) and recorder is not None else None
 
     def tick(self, state: VehicleState, received_s: float) -> Command:
         """One control step on ``state`` (received at wall time ``received_s``).
@@ -75,8 +81,13 @@ class ControlLoop:
         Raises:
             ControllerFaultError: the command is not finite or out of range; nothing was sent.
         """
+        # The policy's observation, for the log, before act() pushes the new action.
+        observation = self._observe(state) if self._observe is not None else None
         started = time.perf_counter()
-        command = self.controller.act(state)
+        try:
+            command = self.controller.act(state)
+        except Exception as error:  # any controller failure is a failsafe, never a crash
+            raise ControllerFaultError(f"controller failed: {error}") from error
         inferred = time.perf_counter()
         cause = check_command(command)
         if cause is not None:
@@ -86,7 +97,7 @@ class ControlLoop:
                                       command.tilt_rate)
         sent = time.perf_counter()
         self.last_command = command
-        own_us = getattr(self.controller, "last_inference_us", None)
+        own_us = getattr(self.controller, "infer_us", None)
         inference_us = float(own_us) if own_us is not None else (inferred - started) * 1e6
         now_s = self._clock.now(sent)
         tick_ms = (sent - received_s) * 1e3
@@ -95,8 +106,7 @@ class ControlLoop:
         if self._recorder is not None:
             if self._send:
                 self._recorder.command(now_s, state.time_s, command.motors, command.tilt_rate)
-            observation = getattr(self.controller, "last_observation", None)
-            action = getattr(self.controller, "last_action", None)
+            action = getattr(self.controller, "last_raw_action", None)
             if observation is not None and action is not None:
                 self._recorder.policy_step(now_s, self._layout, observation, action)
             self._recorder.timing(now_s, state_age_ms, inference_us, tick_ms)

@@ -51,6 +51,7 @@ class FlightReport:
         touchdown_speed: downward vertical speed at the sample before contact (m/s).
         distance_to_goal: horizontal distance from the goal at touchdown (m).
         offboard_s: vehicle time under the controller (s).
+        offboard_start_s: vehicle time of the switch to OFFBOARD (s since the vehicle started).
         failsafe: None, or the cause of the failsafe.
         failsafe_latency_ms: vehicle time from the last good ODOMETRY to the failsafe command
             when the cause was a stale estimate (ms).
@@ -71,6 +72,7 @@ class FlightReport:
     touchdown_speed: float | None = None
     distance_to_goal: float | None = None
     offboard_s: float = 0.0
+    offboard_start_s: float | None = None
     failsafe: str | None = None
     failsafe_latency_ms: float | None = None
     tick_ms_p50: float | None = None

@@ -136,6 +136,7 @@ class FlightSequence:
         self._contact = ContactEstimator(vehicle)
         self._tracker = TouchdownTracker(1)
         self._offboard_start_s: float | None = None
+        self._offboard_confirmed = False  # a HEARTBEAT has shown OFFBOARD
         self._heartbeat_sent_s = -math.inf
 
     # ----------------------------------------------------------------------------- flight
@@ -256,6 +257,7 @@ class FlightSequence:
         self._command(lambda: self.link.set_mode(FlightMode.OFFBOARD), MAV.MAV_CMD_DO_SET_MODE,
                       "switch to offboard")
         self._offboard_start_s = self.telemetry.clock.now()
+        self.report.offboard_start_s = round(self._offboard_start_s, 3)
         self.controller.reset()
         self._activity = self._control
 
@@ -272,7 +274,7 @@ class FlightSequence:
         if not self._loop.schedule.due(state.time_s):
             return
         if not self.config.dry_run:
-            cause = check_envelope(state, self.config.limits)
+            cause = check_envelope(state, self.config.limits) or self._check_mode()
             if cause is not None:
                 raise FailsafeError(cause)
         try:
@@ -281,6 +283,16 @@ class FlightSequence:
             raise FailsafeError(str(error)) from None
         if not self.config.dry_run:
             self._track_touchdown(state)
+
+    def _check_mode(self) -> str | None:
+        """The vehicle left OFFBOARD on its own (RC switch, its own failsafe)."""
+        mode = self.telemetry.status.mode
+        if mode is FlightMode.OFFBOARD:
+            self._offboard_confirmed = True
+        elif self._offboard_confirmed:
+            name = mode.name if mode is not None else "unknown"
+            return f"the vehicle left offboard (now {name})"
+        return None
 
     def _track_touchdown(self, state: VehicleState) -> None:
         clearance = self._contact.clearance(state)
