@@ -170,3 +170,29 @@ def euler_zyx_to_quat(roll: ArrayLike, pitch: ArrayLike, yaw: ArrayLike) -> Floa
         axis=-1,
     )
     return _canonical(q)
+
+
+#: WGS-84 equatorial radius (m) used by the flat-earth geodetic conversions below.
+EARTH_RADIUS_M = 6378137.0
+
+
+def ned_to_geodetic(position_ned: ArrayLike, origin_lat_deg: float, origin_lon_deg: float,
+                    origin_alt_m: float) -> tuple[float, float, float]:
+    """Latitude (deg), longitude (deg) and altitude (m AMSL) of a local NED position (m).
+
+    Flat-earth (equirectangular) approximation around the origin: accurate to millimetres
+    within the few hundred metres of a flight arena.
+    """
+    north, east, down = np.asarray(position_ned, dtype=np.float64)
+    lat = origin_lat_deg + np.degrees(north / EARTH_RADIUS_M)
+    lon = origin_lon_deg + np.degrees(east / (EARTH_RADIUS_M * np.cos(np.radians(origin_lat_deg))))
+    return float(lat), float(lon), float(origin_alt_m - down)
+
+
+def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, origin_lat_deg: float,
+                    origin_lon_deg: float, origin_alt_m: float) -> FloatArray:
+    """Local NED position (m) of a geodetic point; inverse of :func:`ned_to_geodetic`."""
+    north = np.radians(lat_deg - origin_lat_deg) * EARTH_RADIUS_M
+    east = np.radians(lon_deg - origin_lon_deg) * EARTH_RADIUS_M * np.cos(
+        np.radians(origin_lat_deg))
+    return np.array([north, east, origin_alt_m - alt_m])
