@@ -134,10 +134,25 @@ class FlightSequence:
         self._loop = ControlLoop(controller, link, self.telemetry.clock, recorder,
                                  send=not config.dry_run)
         self._contact = ContactEstimator(vehicle)
+        self._model = load_model(vehicle)
+        self._warm_up()
         self._tracker = TouchdownTracker(1)
         self._offboard_start_s: float | None = None
         self._offboard_confirmed = False  # a HEARTBEAT has shown OFFBOARD
         self._heartbeat_sent_s = -math.inf
+
+    def _warm_up(self) -> None:
+        """One throw-away ``act`` (first inference allocates), then reset."""
+        state = VehicleState(time_s=0.0, position_enu=np.array([0.0, 0.0, 1.25]),
+                             quat_enu_flu=np.array([1.0, 0.0, 0.0, 0.0]),
+                             velocity_enu=np.zeros(3), rates_flu=np.zeros(3), tilt_rad=0.0,
+                             goal_enu=self.telemetry.goal_enu)
+        try:
+            self.controller.act(state)
+        except Exception as error:
+            raise AtmoError(f"controller {self.controller.name} fails on a hover state: "
+                            f"{error}") from error
+        self.controller.reset()
 
     # ----------------------------------------------------------------------------- flight
     def run(self) -> FlightReport:
@@ -245,7 +260,7 @@ class FlightSequence:
     def _hand_over(self) -> None:
         cfg = self.config
         tilt = self.telemetry.tilt.angle_rad if self.telemetry.tilt else 0.0
-        trim = static_hover_trim(load_model(self.vehicle), tilt)
+        trim = static_hover_trim(self._model, tilt)
         hold = Command(motors=trim, tilt_rate=0.0)
         self._phase("stream", f"streaming the hover trim for {cfg.stream_before_offboard_s:.1f}"
                     " s before offboard")
@@ -327,6 +342,7 @@ class FlightSequence:
         self._final_distance()
 
     def _disarm(self) -> None:
+        """ARM_DISARM(0) until accepted (forced after 3 s of refusals on the ground)."""
         start = self.telemetry.clock.now()
         while self.telemetry.status.armed:
             forced = self.telemetry.clock.now() - start > 3.0
@@ -335,8 +351,11 @@ class FlightSequence:
                 MAV.MAV_CMD_COMPONENT_ARM_DISARM, p), MAV.MAV_CMD_COMPONENT_ARM_DISARM,
                 "disarm", required=False)
             if ack is not None and ack.accepted:
-                self._wait(lambda: not self.telemetry.status.armed, 5.0,
-                           "the vehicle did not report disarmed", safety=False)
+                try:
+                    self._wait(lambda: not self.telemetry.status.armed, 3.0,
+                               "no HEARTBEAT confirms the disarm", safety=False)
+                except FailsafeError as error:
+                    self.say(f"disarm accepted, but {error}")
                 break
             self._pause(0.2)
         self._phase("disarmed", "motors off")

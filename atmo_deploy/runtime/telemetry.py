@@ -7,6 +7,7 @@ such as "no ODOMETRY for 100 ms" are judged in vehicle time even when no message
 
 from __future__ import annotations
 
+import math
 import time
 from collections import deque
 from dataclasses import dataclass
@@ -31,25 +32,30 @@ from atmo_deploy.runtime.link import (
 
 #: Window of (wall, vehicle) stamp pairs used to estimate the clock (wall s).
 CLOCK_WINDOW_S = 2.0
+#: How often the clock's rate is refitted (wall s).
+CLOCK_REFIT_S = 0.1
 
 
 class VehicleClock:
     """Maps wall time (``time.perf_counter``) to vehicle time (s).
 
-    Fits the rate (the emulator's speed factor, 1 on hardware) over the last
-    :data:`CLOCK_WINDOW_S` of stamps, and anchors the offset on the least-delayed message, so
-    that transport delay does not make the clock lag.
+    The rate (the emulator's speed factor, 1 on hardware) and offset are fitted on the upper
+    envelope of the (wall, vehicle) stamp pairs of the last :data:`CLOCK_WINDOW_S`: the least
+    delayed message of the first and of the last third of the window define the line, so a
+    burst of queued messages or transport delay does not bias it, and the clock keeps running
+    (extrapolating) while no message arrives.
     """
 
     def __init__(self) -> None:
         self._pairs: deque[tuple[float, float]] = deque()
         self._rate = 1.0
-        self._anchor: tuple[float, float] | None = None
+        self._offset: float | None = None  # vehicle = offset + rate * wall
+        self._fitted_s = -math.inf
 
     @property
     def synced(self) -> bool:
         """True once a stamped message was seen."""
-        return self._anchor is not None
+        return self._offset is not None
 
     @property
     def rate(self) -> float:
@@ -61,22 +67,42 @@ class VehicleClock:
         pairs = self._pairs
         if pairs and vehicle_s < pairs[-1][1] - 1.0:
             pairs.clear()  # the vehicle clock restarted
+            self._offset = None
         pairs.append((received_s, vehicle_s))
-        while pairs and pairs[0][0] < received_s - CLOCK_WINDOW_S:
+        while pairs[0][0] < received_s - CLOCK_WINDOW_S:
             pairs.popleft()
-        (w0, v0), (w1, v1) = pairs[0], pairs[-1]
-        if w1 - w0 > 0.2 and v1 > v0:
-            self._rate = (v1 - v0) / (w1 - w0)
-        # Anchor on the pair that predicts the latest vehicle time (the least delayed one).
-        self._anchor = max(pairs, key=lambda p: p[1] - self._rate * p[0])
+        if received_s - self._fitted_s >= CLOCK_REFIT_S:
+            self._fit()
+            self._fitted_s = received_s
+        offset = vehicle_s - self._rate * received_s
+        if self._offset is None or offset > self._offset:
+            self._offset = offset
+
+    def _fit(self) -> None:
+        array = np.array(self._pairs)
+        wall, vehicle = array[:, 0], array[:, 1]
+        span = wall[-1] - wall[0]
+        if span < 0.2:
+            self._offset = float(np.max(vehicle - self._rate * wall))
+            return
+        first, last = wall < wall[0] + span / 3, wall > wall[-1] - span / 3
+        rate = self._rate
+        for _ in range(2):
+            offsets = vehicle - rate * wall
+            a = np.flatnonzero(first)[np.argmax(offsets[first])]
+            b = np.flatnonzero(last)[np.argmax(offsets[last])]
+            if wall[b] - wall[a] <= 0.0 or vehicle[b] <= vehicle[a]:
+                break
+            rate = float(np.clip((vehicle[b] - vehicle[a]) / (wall[b] - wall[a]), 0.01, 1000.0))
+        self._rate = rate
+        self._offset = float(np.max(vehicle - rate * wall))
 
     def now(self, wall_s: float | None = None) -> float:
         """Estimated vehicle time (s) at ``wall_s`` (default: now); 0 before any message."""
-        if self._anchor is None:
+        if self._offset is None:
             return 0.0
         wall = time.perf_counter() if wall_s is None else wall_s
-        w, v = self._anchor
-        return v + self._rate * (wall - w)
+        return self._offset + self._rate * wall
 
 
 @dataclass
@@ -134,10 +160,8 @@ class Telemetry:
         elif isinstance(event, Landed):
             self.status.landed = event.state
         elif isinstance(event, AppliedMotors):
-            self._stamp(event.time_us, event.received_s)
             self.applied = event
         elif isinstance(event, EscRpm):
-            self._stamp(event.time_us, event.received_s)
             self.esc = event
         elif isinstance(event, VehicleTime):
             self._stamp(event.time_us, event.received_s)
