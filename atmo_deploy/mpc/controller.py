@@ -77,6 +77,7 @@ class MPCController:
         last_status: ``"ok"``, ``"hold"`` (following the last feasible plan), ``"failsafe"`` or
             ``"grounded"``.
         last_plan: states (N + 1, 12) of the last feasible plan (NED/FRD, rel. goal).
+        last_inputs: inputs (N, 4) of the last feasible plan (normalised, PX4 order).
     """
 
     name = "mpc"
@@ -102,6 +103,7 @@ class MPCController:
         self.last_solve_ms = 0.0
         self.last_status = "ok"
         self.last_plan = self._solver.states.copy()
+        self.last_inputs = self._solver.inputs.copy()
 
     def act(self, state: VehicleState) -> Command:
         """One MPC tick: the command for the next control period (never raises)."""
@@ -138,7 +140,7 @@ class MPCController:
             return self._fallback(state)
         self._hold_ticks = 0
         self.last_status = "ok"
-        self.last_plan = result.states
+        self.last_plan, self.last_inputs = result.states, result.inputs
         return self._command(result.inputs[0], tilt, height)
 
     def _engage(self, time_s: float, x: np.ndarray, tilt: float) -> None:

@@ -110,13 +110,14 @@ class DescentReference:
         """
         self._height_m = self._advance(self._height_m, tilts_rad[0], time_s - self._time_s)
         self._time_s = time_s
-        heights = np.empty(len(tilts_rad))
+        count = len(tilts_rad)
+        heights = np.empty(count + 1)  # one node beyond the horizon tells whether the last moves
         heights[0] = self._height_m
-        for k in range(1, len(tilts_rad)):
-            heights[k] = self._advance(heights[k - 1], tilts_rad[k - 1], interval_s)
-        moving = np.append(heights[1:] < heights[:-1], heights[-1] > 0.0)
-        ref = np.zeros((len(heights), NX))
-        ref[:, 2] = -heights
+        for k in range(count):
+            heights[k + 1] = self._advance(heights[k], tilts_rad[k], interval_s)
+        moving = heights[1:] < heights[:-1]
+        ref = np.zeros((count, NX))
+        ref[:, 2] = -heights[:count]
         ref[:, 3] = self._yaw_rad
         ref[:, 8] = np.where(moving, self.config.descent_speed_m_s, 0.0)
         return ref
