@@ -12,6 +12,7 @@ time, which the MuJoCo emulator cannot do, to test the heartbeat-loss monitor.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import time
@@ -23,6 +24,71 @@ MAV = mavutil.mavlink
 HOLD, TAKEOFF, LAND, OFFBOARD = 0x03040000, 0x02040000, 0x06040000, 0x00060000
 
 
+class FakePx4:
+    """The scripted vehicle; :meth:`step` does one pass of sending and receiving."""
+
+    def __init__(self, port: int, speed: float, heartbeat_until: float,
+                 odometry_hz: float) -> None:
+        self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
+                                               source_component=1)
+        self.speed, self.heartbeat_until, self.odometry_hz = speed, heartbeat_until, odometry_hz
+        self.z_up, self.armed, self.mode, self.takeoff_alt = 0.0, False, HOLD, 1.25
+        self.start = time.perf_counter()
+        self.last = 0.0
+        self.next_odometry = self.next_slow = 0.0
+
+    def step(self) -> None:
+        """Advance the kinematics, send what is due, answer what arrived."""
+        now = (time.perf_counter() - self.start) * self.speed  # vehicle time (s)
+        dt, self.last = now - self.last, now
+        if self.armed and self.mode == TAKEOFF:
+            self.z_up = min(self.takeoff_alt, self.z_up + 1.0 * dt)
+            self.mode = HOLD if self.z_up >= self.takeoff_alt else self.mode
+        elif self.armed and self.mode == LAND:
+            self.z_up = max(0.0, self.z_up - 0.5 * dt)
+            if self.z_up <= 0.0:
+                self.armed, self.mode = False, HOLD
+        self._send(now)
+        while (msg := self.conn.recv_msg()) is not None:
+            self._answer(msg)
+
+    def _send(self, now: float) -> None:
+        mav, t_us = self.conn.mav, int(now * 1e6)
+        if now >= self.next_odometry:
+            self.next_odometry += 1.0 / self.odometry_hz
+            mav.odometry_send(t_us, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_NED, 0.0, 0.0,
+                              -self.z_up, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+                              [math.nan] * 21, [math.nan] * 21, 0,
+                              MAV.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
+            mav.debug_vect_send(b"TILT", t_us, 0.0, 0.0, 0.0)
+        if now >= self.next_slow:
+            self.next_slow += 1.0
+            if now < self.heartbeat_until:
+                base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
+                    MAV.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else 0)
+                mav.heartbeat_send(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base,
+                                   self.mode, MAV.MAV_STATE_ACTIVE if self.armed
+                                   else MAV.MAV_STATE_STANDBY)
+            health = MAV.MAV_SYS_STATUS_PREARM_CHECK
+            mav.sys_status_send(health, health, health, 0, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
+            mav.extended_sys_state_send(0, MAV.MAV_LANDED_STATE_ON_GROUND if self.z_up <= 0.0
+                                        else MAV.MAV_LANDED_STATE_IN_AIR)
+
+    def _answer(self, msg) -> None:
+        kind, mav = msg.get_type(), self.conn.mav
+        if kind == "COMMAND_LONG":
+            if msg.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
+                self.armed = msg.param1 == 1.0
+            elif msg.command == MAV.MAV_CMD_NAV_TAKEOFF:
+                self.mode = TAKEOFF
+            elif msg.command == MAV.MAV_CMD_DO_SET_MODE:
+                self.mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
+            mav.command_ack_send(msg.command, MAV.MAV_RESULT_ACCEPTED)
+        elif kind == "PARAM_SET":
+            self.takeoff_alt = msg.param_value
+            mav.param_value_send(msg.param_id.encode(), msg.param_value, msg.param_type, 1, 0)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser()
     parser.add_argument("port", type=int)
@@ -30,57 +96,10 @@ def main() -> None:
     parser.add_argument("--heartbeat-until", type=float, default=math.inf)
     parser.add_argument("--odometry-hz", type=float, default=100.0)
     args = parser.parse_args()
-    conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{args.port}", source_system=1,
-                                      source_component=1)
-    mav = conn.mav
-    z_up, armed, mode, takeoff_alt = 0.0, False, HOLD, 1.25
-    start = time.perf_counter()
-    last = 0.0
-    next_odometry = next_slow = 0.0
+    vehicle = FakePx4(args.port, args.speed, args.heartbeat_until, args.odometry_hz)
     while True:
-        now = (time.perf_counter() - start) * args.speed  # vehicle time (s)
-        dt, last = now - last, now
-        if armed and mode == TAKEOFF:
-            z_up = min(takeoff_alt, z_up + 1.0 * dt)
-            mode = HOLD if z_up >= takeoff_alt else mode
-        elif armed and mode == LAND:
-            z_up = max(0.0, z_up - 0.5 * dt)
-        landed = z_up <= 0.0
-        if armed and mode == LAND and landed:
-            armed, mode = False, HOLD
-        t_us = int(now * 1e6)
-        if now >= next_odometry:
-            next_odometry += 1.0 / args.odometry_hz
-            mav.odometry_send(t_us, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_NED, 0.0, 0.0,
-                              -z_up, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
-                              [math.nan] * 21, [math.nan] * 21, 0, MAV.MAV_ESTIMATOR_TYPE_AUTOPILOT,
-                              100)
-            mav.debug_vect_send(b"TILT", t_us, 0.0, 0.0, 0.0)
-        if now >= next_slow:
-            next_slow += 1.0
-            if now < args.heartbeat_until:
-                base = MAV.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | (
-                    MAV.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0)
-                mav.heartbeat_send(MAV.MAV_TYPE_QUADROTOR, MAV.MAV_AUTOPILOT_PX4, base, mode,
-                                   MAV.MAV_STATE_ACTIVE if armed else MAV.MAV_STATE_STANDBY)
-            health = MAV.MAV_SYS_STATUS_PREARM_CHECK
-            mav.sys_status_send(health, health, health, 0, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
-            mav.extended_sys_state_send(0, MAV.MAV_LANDED_STATE_ON_GROUND if landed
-                                        else MAV.MAV_LANDED_STATE_IN_AIR)
-        while (msg := conn.recv_msg()) is not None:
-            kind = msg.get_type()
-            if kind == "COMMAND_LONG":
-                if msg.command == MAV.MAV_CMD_COMPONENT_ARM_DISARM:
-                    armed = msg.param1 == 1.0
-                elif msg.command == MAV.MAV_CMD_NAV_TAKEOFF:
-                    mode = TAKEOFF
-                elif msg.command == MAV.MAV_CMD_DO_SET_MODE:
-                    mode = (int(msg.param2) << 16) | (int(msg.param3) << 24)
-                mav.command_ack_send(msg.command, MAV.MAV_RESULT_ACCEPTED)
-            elif kind == "PARAM_SET":
-                takeoff_alt = msg.param_value
-                mav.param_value_send(msg.param_id.encode(), msg.param_value, msg.param_type,
-                                     1, 0)
+        with contextlib.suppress(OSError):  # nobody listens yet (ICMP port unreachable)
+            vehicle.step()
         time.sleep(0.0005)
 
 

@@ -1,0 +1,122 @@
+"""Safety monitors in real flights over UDP against the scripted PX4 stand-in (a separate
+process): heartbeat loss, bad controller output, leaving the envelope, pre-arm refusals.
+
+Each failsafe must: be the report's cause, be logged as a ``failsafe`` event, stop the
+actuator stream at once (no command logged after it) and command Land.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from runtime_helpers import LandingPD
+
+from atmo_deploy.control import Command, VehicleState
+from atmo_deploy.errors import AtmoError
+from atmo_deploy.flightlog import TOPICS, read_flight_log
+from atmo_deploy.runtime.link import MavlinkLink
+from atmo_deploy.runtime.recorder import FlightRecorder
+from atmo_deploy.runtime.report import FlightReport
+from atmo_deploy.runtime.safety import SafetyLimits
+from atmo_deploy.runtime.sequence import FlightSequence, FlyConfig
+from atmo_deploy.vehicle import load_vehicle
+
+VEHICLE = load_vehicle(None)
+
+
+class NaNAfter:
+    """A LandingPD that returns NaN motors from its ``n``-th tick on."""
+
+    name = "nan-after"
+
+    def __init__(self, n: int) -> None:
+        self.inner, self.n, self.ticks = LandingPD(VEHICLE), n, 0
+        self.control_period = self.inner.control_period
+
+    def reset(self) -> None:
+        self.ticks = 0
+
+    def act(self, state: VehicleState) -> Command:
+        self.ticks += 1
+        command = self.inner.act(state)
+        if self.ticks >= self.n:
+            return Command(motors=np.array([0.5, math.nan, 0.5, 0.5]), tilt_rate=0.0)
+        return command
+
+
+def _fly(port: int, controller, tmp_path, **config) -> tuple[FlightReport, object]:
+    link = MavlinkLink(f"udpin://127.0.0.1:{port}")
+    recorder = FlightRecorder(tmp_path / "flight.mcap")
+    try:
+        report = FlightSequence(link, controller, VEHICLE, FlyConfig(**config), recorder,
+                                say=print).run()
+    finally:
+        recorder.close()
+        link.close()
+    return report, read_flight_log(tmp_path / "flight.mcap")
+
+
+def _assert_failsafe_stopped_stream(log, word: str) -> None:
+    events = [(t, m) for t, m in log.messages(TOPICS.events) if m["kind"] == "failsafe"]
+    assert len(events) == 1 and word in events[0][1]["detail"]
+    failsafe_us = events[0][1]["timestamp"]
+    sent = log.arrays(TOPICS.actuator_motors_in, "timestamp")
+    assert len(sent) > 0 and np.all(sent <= failsafe_us)
+    phases = [m["detail"] for _, m in log.messages(TOPICS.events) if m["kind"] == "phase"]
+    assert any(p.startswith("landing: waiting for the vehicle to land in LAND") for p in phases)
+
+
+def test_heartbeat_loss_in_offboard_fails_safe_and_lands(fake_px4, tmp_path):
+    port = fake_px4(speed=4.0, heartbeat_until=8.0)  # offboard starts at about 5 s
+    report, log = _fly(port, LandingPD(VEHICLE), tmp_path,
+                       limits=SafetyLimits(heartbeat_timeout_s=1.5))
+    assert report.failsafe is not None and "heartbeat lost" in report.failsafe
+    assert report.offboard_s > 1.0 and report.landed_by == "failsafe"
+    _assert_failsafe_stopped_stream(log, "heartbeat lost")
+
+
+def test_nan_controller_output_fails_safe_without_sending_it(fake_px4, tmp_path):
+    port = fake_px4(speed=4.0)
+    report, log = _fly(port, NaNAfter(10), tmp_path)
+    assert report.failsafe is not None and report.failsafe.startswith("bad controller output")
+    assert report.ticks == 9 and report.landed_by == "failsafe"
+    _assert_failsafe_stopped_stream(log, "bad controller output")
+    assert np.all(np.isfinite(log.arrays(TOPICS.actuator_motors_in, "control")[:, :4]))
+
+
+def test_leaving_the_envelope_fails_safe(fake_px4, tmp_path):
+    port = fake_px4(speed=4.0)
+    report, log = _fly(port, LandingPD(VEHICLE), tmp_path, goal_xy_enu=(1.6, 0.0))
+    assert report.failsafe == "envelope: 1.60 m from the goal (limit 1.5 m)"
+    assert report.ticks == 0  # caught before the controller ran
+    _assert_failsafe_stopped_stream(log, "envelope")
+
+
+def test_slow_odometry_is_refused_before_arming(fake_px4, tmp_path):
+    port = fake_px4(speed=4.0, odometry_hz=30.0)
+    with pytest.raises(AtmoError, match=r"refusing to arm: ODOMETRY arrives at 3\d\.\d Hz"):
+        _fly(port, LandingPD(VEHICLE), tmp_path)
+    log = read_flight_log(tmp_path / "flight.mcap")
+    assert not log.has(TOPICS.actuator_motors_in)  # nothing was ever commanded
+
+
+def test_cli_refuses_a_policy_of_another_layout_in_one_line(untrained_bundle, tmp_path):
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    meta = json.loads((untrained_bundle / "policy.json").read_text())
+    meta["layout"] = "atmo-obs-v0"
+    (bad / "policy.json").write_text(json.dumps(meta))
+    (bad / "policy.onnx").write_bytes((untrained_bundle / "policy.onnx").read_bytes())
+    result = subprocess.run(
+        [sys.executable, "-m", "atmo_deploy.runtime.cli", "fly", "--policy",
+         str(bad / "policy.onnx"), "--connect", "udpin://127.0.0.1:9"],
+        capture_output=True, text=True, timeout=60)
+    assert result.returncode == 2
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("atmo-deploy: error: ")
+    assert "atmo-obs-v0" in lines[0]
