@@ -3,11 +3,22 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import time
 from pathlib import Path
 
 from atmo_deploy.errors import AtmoError, run_cli
-from atmo_deploy.vehicle import build_mjcf, load_vehicle
+from atmo_deploy.hil.scenario import (
+    PUSH_FRAMES,
+    LinkFaults,
+    Push,
+    RotorFault,
+    Scenario,
+    ScenarioError,
+    load_scenario,
+)
+from atmo_deploy.vehicle import NUM_ROTORS, build_mjcf, load_vehicle
 
 
 def _cmd_mjcf(args: argparse.Namespace) -> int:
@@ -27,6 +38,144 @@ def _cmd_mjcf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _floats(text: str, count: int | None, flag: str) -> list[float]:
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise ScenarioError(f"{flag} expects comma-separated numbers, got {text!r}") from None
+    if count is not None and len(values) != count:
+        raise ScenarioError(f"{flag} expects {count} numbers, got {len(values)}")
+    return values
+
+
+def _push(text: str) -> Push:
+    """``T,DURATION,FX,FY,FZ[,TX,TY,TZ][,FRAME]`` (s, s, N, N m)."""
+    parts = text.split(",")
+    frame = "body_frd"
+    if parts and parts[-1] in PUSH_FRAMES:
+        frame = parts.pop()
+    if len(parts) not in (5, 8):
+        raise ScenarioError(f"--push expects T,DURATION,FX,FY,FZ[,TX,TY,TZ][,FRAME], got {text!r}")
+    values = _floats(",".join(parts), None, "--push")
+    torque = tuple(values[5:8]) if len(values) == 8 else (0.0, 0.0, 0.0)
+    if values[0] < 0 or values[1] < 0:
+        raise ScenarioError("--push time and duration must be >= 0")
+    return Push(values[0], values[1], tuple(values[2:5]), torque, frame)
+
+
+def _override_link(base: LinkFaults, latency: float | None, jitter: float | None,
+                   loss: float | None) -> LinkFaults:
+    return LinkFaults(
+        latency_s=base.latency_s if latency is None else latency,
+        jitter_s=base.jitter_s if jitter is None else jitter,
+        loss=base.loss if loss is None else loss,
+    )
+
+
+def scenario_from_args(args: argparse.Namespace) -> Scenario:
+    """The scenario file (if any) with the command-line fault flags applied on top."""
+    scenario = load_scenario(args.scenario)
+    changes: dict = {}
+    if args.seed is not None:
+        changes["seed"] = args.seed
+    if args.motor_time_constant is not None:
+        changes["motor_time_constant_s"] = args.motor_time_constant
+    if args.efficiency is not None:
+        efficiency = tuple(_floats(args.efficiency, NUM_ROTORS, "--efficiency"))
+        changes["rotor_faults"] = (*scenario.rotor_faults, RotorFault(0.0, efficiency))
+    if args.push:
+        changes["pushes"] = (*scenario.pushes, *(_push(p) for p in args.push))
+    changes["telemetry"] = _override_link(scenario.telemetry, args.telemetry_latency,
+                                          args.telemetry_jitter, args.telemetry_loss)
+    changes["commands"] = _override_link(scenario.commands, args.command_latency,
+                                         args.command_jitter, args.command_loss)
+    if args.noise_scale is not None or args.mocap_latency is not None:
+        sensors = scenario.sensors
+        changes["sensors"] = type(sensors)(
+            noise_scale=sensors.noise_scale if args.noise_scale is None else args.noise_scale,
+            imu_rate_hz=sensors.imu_rate_hz, mocap_rate_hz=sensors.mocap_rate_hz,
+            mocap_latency_s=(sensors.mocap_latency_s if args.mocap_latency is None
+                             else args.mocap_latency),
+            encoder_rate_hz=sensors.encoder_rate_hz)
+    return scenario.replace(**changes)
+
+
+def _cmd_serve(args: argparse.Namespace) -> int:
+    from atmo_deploy.hil.emulator import Emulator, EmulatorConfig
+
+    if args.speed < 0:
+        raise AtmoError(f"--speed must be >= 0 (0 = as fast as possible), got {args.speed}")
+    vehicle = load_vehicle(args.vehicle)
+    config = EmulatorConfig(vehicle=vehicle, scenario=scenario_from_args(args),
+                            speed=args.speed, realtime=args.realtime, mavlink=args.mavlink,
+                            bind=args.mavlink_bind,
+                            log_path=None if args.log is None else Path(args.log))
+    emulator = Emulator(config)
+    stopping: list[int] = []
+
+    def request_stop(signum: int, _frame: object) -> None:
+        stopping.append(signum)
+
+    signal.signal(signal.SIGINT, request_stop)
+    signal.signal(signal.SIGTERM, request_stop)
+    emulator.start()
+    host, port = emulator.server.local_address
+    print(f"atmo-hil: vehicle {vehicle.name!r} listening on udp {host}:{port}, "
+          f"sending to {args.mavlink}, speed {'max' if args.speed == 0 else args.speed}"
+          f"{' (realtime)' if args.realtime else ''}", flush=True)
+    end_us = None if args.duration is None else round(args.duration * 1e6)
+    wall = time.perf_counter()
+    try:
+        emulator.run(lambda: bool(stopping) or (end_us is not None
+                                                 and emulator.time_us >= end_us))
+    finally:
+        emulator.stop()
+    elapsed = time.perf_counter() - wall
+    summary = (f"atmo-hil: stopped at vehicle time {emulator.time_s:.3f} s after {elapsed:.2f} s"
+               f" wall (x{emulator.time_s / max(elapsed, 1e-9):.1f})")
+    if args.realtime:
+        summary += (f"; step lateness p50 {emulator.pacing.percentile_ms(50):.3f} ms,"
+                    f" p99 {emulator.pacing.percentile_ms(99):.3f} ms")
+    if args.log:
+        summary += f"; log {args.log}"
+    print(summary, flush=True)
+    return 0
+
+
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    serve = sub.add_parser("serve", help="run the emulated vehicle behind a PX4-like MAVLink link",
+                           description="Run ATMO in MuJoCo behind a PX4-compatible MAVLink 2 "
+                                       "interface (see docs/mavlink.md and docs/hil.md).")
+    serve.add_argument("--vehicle", help="vehicle.yaml (default: the ATMO defaults)")
+    serve.add_argument("--scenario", help="scenario.yaml with faults (docs/hil.md)")
+    serve.add_argument("--speed", type=float, default=1.0,
+                       help="vehicle time per wall time; 0 = as fast as possible (default 1)")
+    serve.add_argument("--realtime", action="store_true",
+                       help="pace precisely to the wall clock (speed 1) and report step jitter")
+    serve.add_argument("--mavlink", default="udpout://127.0.0.1:14540",
+                       help="udpout://HOST:PORT to send to, or udpin://HOST:PORT to listen on")
+    serve.add_argument("--mavlink-bind", default="0.0.0.0:14580",
+                       help="HOST:PORT to listen on with udpout (port 0 = any free port)")
+    serve.add_argument("--log", help="write a ground-truth MCAP flight log here")
+    serve.add_argument("--seed", type=int, help="random seed (overrides the scenario's)")
+    serve.add_argument("--duration", type=float, help="stop after this much vehicle time (s)")
+    faults = serve.add_argument_group("faults (override the scenario file)")
+    faults.add_argument("--efficiency", help="per-rotor thrust efficiency, e.g. 0.8,0.9,0.85,1.1")
+    faults.add_argument("--motor-time-constant", type=float, help="motor T_m (s)")
+    faults.add_argument("--push", action="append", metavar="T,DUR,FX,FY,FZ[,TX,TY,TZ][,FRAME]",
+                        help=f"push at T s for DUR s (N, N m), FRAME one of "
+                             f"{', '.join(PUSH_FRAMES)} (default body_frd); repeatable")
+    faults.add_argument("--telemetry-latency", type=float, help="extra telemetry latency (s)")
+    faults.add_argument("--telemetry-jitter", type=float, help="telemetry jitter (s)")
+    faults.add_argument("--telemetry-loss", type=float, help="telemetry packet loss in [0, 1]")
+    faults.add_argument("--command-latency", type=float, help="extra command latency (s)")
+    faults.add_argument("--command-jitter", type=float, help="command jitter (s)")
+    faults.add_argument("--command-loss", type=float, help="command packet loss in [0, 1]")
+    faults.add_argument("--noise-scale", type=float, help="scale on every sensor noise sigma")
+    faults.add_argument("--mocap-latency", type=float, help="mocap latency (s, default 0.02)")
+    serve.set_defaults(handler=_cmd_serve)
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``atmo-hil``."""
     parser = argparse.ArgumentParser(prog="atmo-hil", description=__doc__)
@@ -37,6 +186,7 @@ def build_parser() -> argparse.ArgumentParser:
     mjcf.add_argument("--spawn-height", type=float, default=1.0,
                       help="initial height of the base above the ground (m)")
     mjcf.set_defaults(handler=_cmd_mjcf)
+    _add_serve(sub)
     return parser
 
 

@@ -1,0 +1,220 @@
+"""The emulated vehicle: physics, sensors, EKF, commander, MAVLink server and truth log, stepped
+together on vehicle time.
+
+Usable in-process (``Emulator(config).start(); emulator.step(); emulator.stop()``, or
+``run_for``) and behind ``atmo-hil serve``. Internally everything is in MuJoCo frames (world
+ENU, body FLU); PX4 frames appear only on the wire and in the log.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from atmo_deploy.hil.commander import ORIGIN_ALTITUDE_AMSL, Commander
+from atmo_deploy.hil.ekf import Estimate, PoseEkf
+from atmo_deploy.hil.mavlink_server import MavlinkServer
+from atmo_deploy.hil.physics import AirframePhysics
+from atmo_deploy.hil.position_controller import PositionController
+from atmo_deploy.hil.px4_params import ParamStore
+from atmo_deploy.hil.scenario import Scenario
+from atmo_deploy.hil.sensors import (
+    Imu,
+    ImuNoise,
+    Mocap,
+    MocapNoise,
+    MocapSample,
+    TiltEncoder,
+)
+from atmo_deploy.hil.truth_log import TruthLog
+from atmo_deploy.vehicle import Vehicle
+
+
+@dataclass(frozen=True)
+class EmulatorConfig:
+    """How to run the emulator.
+
+    Attributes:
+        vehicle: the vehicle parameters.
+        scenario: faults, noise and seed.
+        speed: vehicle time per wall time; 0 runs as fast as the CPU allows.
+        realtime: pace precisely to the wall clock (speed 1, spin before each deadline).
+        mavlink: ``udpout://HOST:PORT`` or ``udpin://HOST:PORT``, or None for no link.
+        bind: ``HOST:PORT`` to listen on with ``udpout`` (port 0 = any free port).
+        log_path: ground-truth MCAP log to write, or None.
+    """
+
+    vehicle: Vehicle
+    scenario: Scenario = field(default_factory=Scenario)
+    speed: float = 1.0
+    realtime: bool = False
+    mavlink: str | None = "udpout://127.0.0.1:14540"
+    bind: str = "0.0.0.0:14580"
+    log_path: Path | None = None
+
+
+@dataclass
+class PacingStats:
+    """Wall-clock lateness of each physics step against its deadline (s), when paced."""
+
+    lateness_s: list[float] = field(default_factory=list)
+
+    def percentile_ms(self, q: float) -> float:
+        """The q-th percentile of the lateness (ms); NaN without samples."""
+        if not self.lateness_s:
+            return math.nan
+        return float(np.percentile(np.asarray(self.lateness_s), q) * 1e3)
+
+
+#: With ``realtime``, sleep until this long (s) before a deadline, then spin.
+SPIN_MARGIN_S = 0.001
+
+
+def _period_us(rate_hz: float) -> int:
+    return max(1, round(1e6 / rate_hz))
+
+
+class Emulator:
+    """ATMO behind a PX4-like autopilot, stepped on vehicle time."""
+
+    def __init__(self, config: EmulatorConfig) -> None:
+        self.config = config
+        scenario = config.scenario
+        self.rng = np.random.default_rng(scenario.seed)
+        self.physics = AirframePhysics(config.vehicle, scenario)
+        vehicle = config.vehicle
+        self.params = ParamStore()
+        for name, value in scenario.params:
+            self.params.set(name, value)
+        sensors = scenario.sensors
+        self.imu = Imu(ImuNoise(), sensors.noise_scale, self.rng)
+        self.mocap = Mocap(MocapNoise(), sensors.noise_scale, sensors.mocap_latency_s, self.rng)
+        self.encoder = TiltEncoder()
+        self.ekf = PoseEkf(vehicle.simulation.gravity, ImuNoise(), MocapNoise(),
+                           sensors.noise_scale)
+        self.controller = PositionController(vehicle, self.physics.model)
+        self.commander = Commander(self.params, self.controller, ORIGIN_ALTITUDE_AMSL)
+        self._imu_period_us = _period_us(sensors.imu_rate_hz)
+        self._mocap_period_us = _period_us(sensors.mocap_rate_hz)
+        self._encoder_period_us = _period_us(sensors.encoder_rate_hz)
+        self._next_imu_us = 0
+        self._last_imu_us = -self._imu_period_us
+        self._last_imu_time_s = -math.inf
+        self._pending_mocap: list[MocapSample] = []
+        self.estimate: Estimate | None = None
+        self.server: MavlinkServer | None = None
+        self.log: TruthLog | None = None
+        self.pacing = PacingStats()
+        self._wall_start = 0.0
+        self._started = False
+
+    # ----------------------------------------------------------------- lifecycle
+    def start(self) -> None:
+        """Open the link and the log; vehicle time starts now."""
+        if self.config.mavlink is not None:
+            self.server = MavlinkServer(self, self.config.mavlink, self.config.bind)
+        if self.config.log_path is not None:
+            self.log = TruthLog(self.config.log_path, self.physics.vehicle)
+        self._wall_start = time.perf_counter()
+        self._started = True
+
+    def stop(self) -> None:
+        """Close the link and finalise the log (idempotent)."""
+        if self.server is not None:
+            self.server.close()
+            self.server = None
+        if self.log is not None:
+            self.log.close()
+            self.log = None
+        self._started = False
+
+    @property
+    def time_s(self) -> float:
+        """Vehicle time (s)."""
+        return self.physics.time_s
+
+    @property
+    def time_us(self) -> int:
+        """Vehicle time (µs)."""
+        return self.physics.time_us
+
+    def run_for(self, duration_s: float) -> None:
+        """Step (paced as configured) until ``duration_s`` more seconds of vehicle time."""
+        end_us = self.time_us + round(duration_s * 1e6)
+        while self.time_us < end_us:
+            self.step()
+
+    def run(self, should_stop) -> None:
+        """Step until ``should_stop()`` returns True."""
+        while not should_stop():
+            self.step()
+
+    # ----------------------------------------------------------------- one physics step
+    def step(self) -> None:
+        """Advance vehicle time by one physics step (5 ms), with I/O and pacing."""
+        physics = self.physics
+        dt = physics.dt_us * 1e-6
+        motors, tilt_rate = self.commander.update(self.time_s, dt, self.estimate,
+                                                  physics.on_ground())
+        physics.step(motors, tilt_rate)
+        self.controller.track_applied(physics.applied_motors, dt)
+        self._sense()
+        if self.log is not None:
+            self.log.record_step(self)
+        if self.server is not None:
+            self.server.service(self)
+        self._pace()
+
+    def _sense(self) -> None:
+        physics = self.physics
+        sensor_time_us = physics.time_us - physics.dt_us
+        previous_us = sensor_time_us - physics.dt_us
+        while self._next_imu_us <= sensor_time_us:
+            fraction = (self._next_imu_us - previous_us) / physics.dt_us
+            gyro, accel = physics.interpolated_imu(min(max(fraction, 0.0), 1.0))
+            time_s = self._next_imu_us * 1e-6
+            sample = self.imu.sample(time_s, self._imu_period_us * 1e-6, gyro, accel)
+            self.ekf.add_imu(sample)
+            self._last_imu_time_s = time_s
+            if self.log is not None:
+                self.log.record_imu(sample)
+            self._next_imu_us += self._imu_period_us
+        now_us = physics.time_us
+        now_s = now_us * 1e-6
+        if now_us % self._mocap_period_us == 0 and not self._in_window(
+                now_s, self.config.scenario.mocap_dropouts):
+            self.mocap.capture(now_s, physics.position_enu, physics.quat_enu_flu)
+        self._pending_mocap.extend(self.mocap.arrived(now_s))
+        while self._pending_mocap and self._pending_mocap[0].time_s <= self._last_imu_time_s:
+            self.ekf.add_mocap(self._pending_mocap.pop(0))
+        if now_us % self._encoder_period_us == 0:
+            self.encoder.sample(now_s, physics.encoder_truth())
+        self.estimate = self.ekf.estimate(now_s)
+
+    @staticmethod
+    def _in_window(time_s: float, windows: tuple[tuple[float, float], ...]) -> bool:
+        return any(start <= time_s < end for start, end in windows)
+
+    def telemetry_blocked(self) -> bool:
+        """True inside a scenario telemetry dropout window."""
+        return self._in_window(self.time_s, self.config.scenario.telemetry_dropouts)
+
+    def _pace(self) -> None:
+        speed = 1.0 if self.config.realtime else self.config.speed
+        if speed <= 0.0:
+            return
+        deadline = self._wall_start + self.time_s / speed
+        margin = SPIN_MARGIN_S if self.config.realtime else 0.0
+        while (remaining := deadline - time.perf_counter() - margin) > 0.0:
+            if self.server is not None:
+                self.server.idle(self, remaining)
+            else:
+                time.sleep(remaining)
+        if self.config.realtime:
+            while time.perf_counter() < deadline:
+                pass
+            self.pacing.lateness_s.append(time.perf_counter() - deadline)
