@@ -1,19 +1,127 @@
-"""`atmo-train`: domain-randomised PPO training (issue: train)."""
+"""`atmo-train`: domain-randomised PPO for morpho-transition, and `atmo-train eval`.
+
+    atmo-train [--config FILE] [--randomization randomization.yaml] [--vehicle vehicle.yaml]
+               [--seed S] [--device cpu|cuda] [--resume] -o runs/NAME
+    atmo-train eval --policy DIR_OR_FILE [--episodes N] [--push/--no-push]
+               [--randomize/--nominal] [--motor-time-constant S] [--delay-steps K]
+               [--vehicle vehicle.yaml] [--seed S] [--json]
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+from pathlib import Path
 
 from atmo_deploy.errors import AtmoError, run_cli
+from atmo_deploy.train.domain import DomainRanges, default_ranges, ranges_from_randomization
+from atmo_deploy.vehicle import Vehicle, load_vehicle
+
+
+def _ranges(path: str | None, vehicle: Vehicle) -> DomainRanges:
+    if path is None:
+        return default_ranges(vehicle)
+    from atmo_deploy.sysid.randomization import load_randomization
+
+    return ranges_from_randomization(load_randomization(path))
+
+
+def _train(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="atmo-train", description="Train a morpho-transition policy (PPO, MuJoCo batch) "
+        "and export a policy bundle into OUT/policy. 'atmo-train eval --help' evaluates one.")
+    parser.add_argument("--config", help="YAML overrides of the training config")
+    parser.add_argument("--randomization", help="randomization.yaml from atmo-sysid "
+                        "(default: the paper's ranges)")
+    parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                        help="where the networks train (simulation is always on the CPU)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue from OUT/checkpoint.pt")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("-o", "--output", required=True, help="run directory")
+    args = parser.parse_args(argv)
+
+    from atmo_deploy.train.config import load_config
+    from atmo_deploy.train.runner import CHECKPOINT_FILE, train
+
+    out = Path(args.output)
+    if (out / CHECKPOINT_FILE).exists() and not args.resume:
+        raise AtmoError(f"{out} already holds a run; pass --resume to continue it or choose "
+                        "another -o")
+    if args.device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise AtmoError("--device cuda: no CUDA device is available to torch here")
+    config = load_config(args.config)
+    vehicle = load_vehicle(args.vehicle)
+    ranges = _ranges(args.randomization, vehicle)
+    result = train(config, vehicle, ranges, out, seed=args.seed,
+                   randomization_source=args.randomization, progress=not args.no_progress,
+                   device=args.device)
+    e = result.evaluation
+    print(f"policy bundle: {result.bundle}")
+    print(f"trained {result.env_steps} env steps in {result.wall_s:.0f} s; deterministic eval "
+          f"({e['episodes']} randomised episodes with pushes): success {e['success_rate']:.3f}, "
+          f"touchdown tilt {e['touchdown_tilt_deg_mean']} deg, "
+          f"touchdown speed {e['touchdown_speed_mean']} m/s")
+    return 0
+
+
+def _eval(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="atmo-train eval", description="Evaluate a policy bundle deterministically on "
+        "randomised episodes (all in one MuJoCo batch).")
+    parser.add_argument("--policy", required=True, help="bundle directory, policy.onnx or .pt")
+    parser.add_argument("--episodes", type=int, default=1000)
+    parser.add_argument("--push", action=argparse.BooleanOptionalAction, default=True,
+                        help="one random push per episode (training distribution)")
+    parser.add_argument("--randomize", dest="randomize", action="store_true", default=True,
+                        help="randomised c_T, c_M, T_m, tilt rate, latency (default)")
+    parser.add_argument("--nominal", dest="randomize", action="store_false",
+                        help="nominal parameters")
+    parser.add_argument("--motor-time-constant", type=float,
+                        help="fix T_m (s) in every episode")
+    parser.add_argument("--delay-steps", type=int, help="fix the observation delay (steps)")
+    parser.add_argument("--noise", action=argparse.BooleanOptionalAction, default=True,
+                        help="observation noise")
+    parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
+    parser.add_argument("--randomization", help="randomization.yaml (default: paper ranges)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        raise AtmoError("--episodes must be at least 1")
+
+    from atmo_deploy.policy import load_policy
+    from atmo_deploy.train.evaluate import EvalSpec, evaluate
+
+    policy = load_policy(args.policy)
+    vehicle = load_vehicle(args.vehicle)
+    spec = EvalSpec(episodes=args.episodes, push=args.push, randomize=args.randomize,
+                    noise=args.noise, seed=args.seed,
+                    motor_time_constant=args.motor_time_constant, delay_steps=args.delay_steps)
+    summary = evaluate(policy, vehicle, spec, ranges=_ranges(args.randomization, vehicle)).summary
+    summary = {**summary, "policy": str(args.policy), "push": args.push,
+               "randomize": args.randomize, "noise": args.noise, "seed": args.seed,
+               "motor_time_constant": args.motor_time_constant,
+               "delay_steps": args.delay_steps}
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    for key, value in summary.items():
+        print(f"{key:26s} {value:.4f}" if isinstance(value, float) else f"{key:26s} {value}")
+    return 0
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="atmo-train", description="domain-randomised PPO training. Not implemented yet"
-    )
-    parser.parse_args(argv)
-    raise AtmoError("not implemented yet in this version")
+    args = list(sys.argv[1:] if argv is None else argv)
+    if args and args[0] == "eval":
+        return _eval(args[1:])
+    return _train(args)
 
 
 def main(argv: list[str] | None = None) -> int:

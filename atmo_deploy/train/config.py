@@ -1,0 +1,248 @@
+"""Every hyperparameter of ``atmo-train`` in one typed, documented config.
+
+Defaults here are the shipped configuration. A YAML file given with ``--config`` overrides any
+subset, section by section (``env``, ``reward``, ``ppo``, ``run``); unknown keys are errors.
+Departures from the released environment are marked "departure" and listed in
+``docs/training.md``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from atmo_deploy.errors import AtmoError
+
+
+@dataclass
+class EnvConfig:
+    """The morpho-transition task (units: m, s, rad unless stated)."""
+
+    num_envs: int = 1024
+    """Parallel simulations in one ``mujoco.batch.Batch``."""
+    episode_length_s: float = 5.0
+    """Episode length (paper: 5 s at 50 Hz = 250 control steps)."""
+    spawn_half_width: float = 1.0
+    """Start xy uniform in [-w, w]^2 around the goal at the origin (paper: 2 m square)."""
+    spawn_height: tuple[float, float] = (1.0, 2.0)
+    """Start height range of the base COM above the ground."""
+    spawn_roll_pitch: float = math.pi / 6
+    """Start roll and pitch uniform in [-x, x]; yaw uniform in [0, 2 pi)."""
+    spawn_velocity: float = 0.1
+    """Start linear (m/s, world) and angular (rad/s, body) velocity uniform in [-x, x] per axis."""
+    spawn_tilt: tuple[float, float] = (0.0, math.pi / 6)
+    """Start tilt range."""
+    initial_motor_state: str = "hover"
+    """Motor filter state at reset: "hover" (departure: engaged from hover, as in flight) or
+    "zero" (released code: motors spin up from 0)."""
+    max_speed: float = 2.0
+    """Termination: speed above this (m/s)."""
+    max_distance_xy: float = 1.5
+    """Termination: horizontal distance to the goal above this (m)."""
+    max_height: float = 3.0
+    """Termination: base higher than this (m; released code, not in the paper)."""
+    max_body_rate: float = 50.0
+    """Termination: body rate above this (rad/s), a guard against numerically wild states."""
+    terminate_on_belly_landing: bool = True
+    """Departure: the base touching the ground before any wheel ends the episode as a failure."""
+    observation_noise: bool = True
+    """Uniform observation noise with the paper's scales (see :mod:`atmo_deploy.contract`)."""
+    max_delay_steps: int = 3
+    """Length of the observation delay line (control steps); delays are clipped to it."""
+    push: bool = True
+    """One random push per episode."""
+    push_time_fraction: float = 0.8
+    """Push start uniform in [0, x * episode length] (paper)."""
+    push_duration_max: float = 0.2
+    """Push duration uniform in [0, x] s (paper; released 2db3e793: 1.0)."""
+    push_force_scale: float = 0.2
+    """Push force magnitude uniform in [0, x * c_T] along a random body-frame direction (paper)."""
+    push_moment_scale: float = 0.2
+    """Push moment magnitude uniform in [0, x * c_T * c_M], random body-frame direction."""
+    tilt_rate_min: float = -1.0
+    """Lowest tilt rate fraction the action may command: -1 (paper, hardware) or 0 (released)."""
+    randomize: bool = True
+    """Domain randomisation of c_T, c_M, T_m, tilt rate and latency."""
+    per_rotor_randomization: bool = False
+    """Draw c_T and c_M per rotor instead of one value per environment (released: per env)."""
+    nthread: int = 2
+    """MuJoCo batch threads."""
+
+
+@dataclass
+class RewardConfig:
+    """Reward term scales (per step; terms marked "dt" are already multiplied by 0.02 s).
+
+    The first block is the deployed environment (2db3e793); the shaping block is ours.
+    """
+
+    lin_vel: float = -0.10
+    """dt * |v|^2."""
+    ang_vel: float = -0.30
+    """dt * (w_x^2 + w_y^2), body."""
+    spin: float = -0.30
+    """dt * w_z^2, body."""
+    action_rate: float = -0.07
+    """dt * |a_t - a_{t-1}|^2 (2db3e793: -0.07, HEAD: -0.80)."""
+    ground_thrust: float = -0.13
+    """dt * sum motor command^2 after first wheel contact."""
+    orientation: float = -0.10
+    """dt * |1 - R_zz|."""
+    died: float = -2.0
+    """Early termination (no dt; paper -1, code -2)."""
+    impulse: float = -1.0
+    """dt * sum over contact blocks of |dF| * dt."""
+    distance_xy: float = 0.30
+    """dt * exp(-d_xy / 0.25)."""
+    descending: float = 0.30
+    """dt * exp(-(v_z + 0.5)^2 / 0.25) before contact, dt after."""
+    tilt: float = 0.40
+    """dt * exp(-(tilt - pi/2)^2 / tilt_width) (2db3e793: 0.40, HEAD: 0.80 times a height gate)."""
+    tilt_width: float = 1.0
+    """Kernel width (rad^2) of the tilt term (departure: released 0.25 is flat below 45 deg)."""
+    tilt_height_gate: bool = False
+    """HEAD variant: multiply the tilt term by exp(-h^2 / 0.25)."""
+    contact_in_acceptance: float = 0.40
+    """dt * wheel contact within the acceptance radius (0.4 m)."""
+    gate_contact_on_touchdown_tilt: bool = True
+    """Departure: scale the contact term by the touchdown-tilt gate, so landing early never pays."""
+    touchdown_bonus: float = 5.0
+    """Departure: one-shot bonus at the first wheel contact within the acceptance radius, times
+    the tilt gate and the speed gate."""
+    touchdown_tilt_low: float = math.radians(45.0)
+    """Tilt gate: 0 at or below this touchdown tilt (rad)."""
+    touchdown_tilt_high: float = math.radians(75.0)
+    """Tilt gate: 1 at or above this touchdown tilt (rad)."""
+    touchdown_speed_good: float = 0.5
+    """Speed gate: 1 at or below this touchdown vertical speed (m/s)."""
+    touchdown_speed_bad: float = 1.0
+    """Speed gate: 0 at or above this touchdown vertical speed (m/s)."""
+
+
+@dataclass
+class PPOConfig:
+    """PPO (rsl_rl ``PPO`` with ``MLPModel`` actor and critic)."""
+
+    horizon: int = 24
+    """Control steps per environment per update (released: 24)."""
+    num_epochs: int = 4
+    """Passes over each batch (released: 5)."""
+    num_minibatches: int = 2
+    """Minibatches per pass (released: 4)."""
+    learning_rate: float = 1e-3
+    """Initial Adam learning rate, adapted to ``desired_kl``."""
+    desired_kl: float = 0.01
+    """Target KL of the adaptive learning-rate schedule."""
+    clip: float = 0.2
+    """PPO ratio clip."""
+    gamma: float = 0.99
+    """Discount per control step."""
+    lam: float = 0.95
+    """GAE lambda."""
+    value_loss_coef: float = 1.0
+    """Value loss weight."""
+    entropy_coef: float = 0.002
+    """Entropy bonus weight."""
+    max_grad_norm: float = 1.0
+    """Gradient norm clip."""
+    init_std: float = 0.5
+    """Initial action std in raw action units (0.25 in motor-command units)."""
+    actor_hidden: tuple[int, ...] = (128, 128)
+    """Actor MLP hidden sizes (ELU)."""
+    critic_hidden: tuple[int, ...] = (128, 128)
+    """Critic MLP hidden sizes (ELU)."""
+    obs_normalization: bool = True
+    """Running mean/std normalisation of actor and critic inputs (exported with the policy)."""
+    init_tilt_bias: float = 1.0
+    """Initial bias of the tilt output (raw units: start by tilting at the full rate limit)."""
+
+
+@dataclass
+class RunConfig:
+    """Length, logging and evaluation of a run."""
+
+    max_env_steps: int = 20_000_000
+    """Stop after this many environment steps."""
+    max_wall_time_s: float = 900.0
+    """Stop after this wall time (s)."""
+    eval_interval_s: float = 90.0
+    """Deterministic evaluation every this many seconds of training (time-to-quality curve)."""
+    eval_episodes: int = 256
+    """Episodes of each periodic evaluation (randomised, with pushes)."""
+    final_eval_episodes: int = 1000
+    """Episodes of the evaluation written into the bundle."""
+    checkpoint_interval: int = 50
+    """Save a resumable checkpoint every this many updates."""
+    torch_threads: int = 2
+    """torch intra-op threads."""
+
+
+@dataclass
+class TrainConfig:
+    """The whole training configuration."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    reward: RewardConfig = field(default_factory=RewardConfig)
+    ppo: PPOConfig = field(default_factory=PPOConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain data (lists for tuples), for YAML and the bundle metadata."""
+        def plain(value: Any) -> Any:
+            if isinstance(value, tuple):
+                return list(value)
+            return value
+        return {name: {k: plain(v) for k, v in dataclasses.asdict(getattr(self, name)).items()}
+                for name in ("env", "reward", "ppo", "run")}
+
+
+def _apply(section: Any, overrides: dict[str, Any], where: str) -> Any:
+    fields = {f.name: f for f in dataclasses.fields(section)}
+    values = {}
+    for key, value in overrides.items():
+        if key not in fields:
+            raise AtmoError(f"{where}: unknown key {key!r} (known: {', '.join(fields)})")
+        current = getattr(section, key)
+        if isinstance(current, tuple):
+            value = tuple(value)
+        elif isinstance(current, bool):
+            if not isinstance(value, bool):
+                raise AtmoError(f"{where}.{key}: expected true/false, got {value!r}")
+        elif isinstance(current, int | float) and not isinstance(value, int | float):
+            raise AtmoError(f"{where}.{key}: expected a number, got {value!r}")
+        elif isinstance(current, int) and isinstance(value, float) and value.is_integer():
+            value = int(value)
+        values[key] = value
+    return dataclasses.replace(section, **values)
+
+
+def config_from_dict(data: dict[str, Any] | None, where: str = "config") -> TrainConfig:
+    """Defaults overridden by ``data`` (sections ``env``, ``reward``, ``ppo``, ``run``)."""
+    config = TrainConfig()
+    if not data:
+        return config
+    if not isinstance(data, dict):
+        raise AtmoError(f"{where}: expected a mapping of sections")
+    for name, overrides in data.items():
+        if name not in ("env", "reward", "ppo", "run"):
+            raise AtmoError(f"{where}: unknown section {name!r} (env, reward, ppo, run)")
+        if not isinstance(overrides, dict):
+            raise AtmoError(f"{where}.{name}: expected a mapping")
+        setattr(config, name, _apply(getattr(config, name), overrides, f"{where}.{name}"))
+    return config
+
+
+def load_config(path: str | Path | None) -> TrainConfig:
+    """Read a YAML config file (None: the defaults)."""
+    if path is None:
+        return TrainConfig()
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise AtmoError(f"cannot read config {path}: {error}") from error
+    return config_from_dict(data, str(path))

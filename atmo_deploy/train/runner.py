@@ -1,0 +1,230 @@
+"""The training loop of ``atmo-train``: collect, update, evaluate, checkpoint, export.
+
+One iteration (rsl_rl's ``OnPolicyRunner`` loop, written out so that it can evaluate on a wall
+clock and keep the best policy)::
+
+    for each of `horizon` control steps: a ~ pi(obs); obs, r, done = env.step(a); store
+    GAE returns; PPO update (epochs x minibatches)
+    every eval_interval_s: deterministic evaluation -> time-to-quality curve, keep the best
+
+Outputs in the run directory: ``config.yaml`` (the full config), ``metrics.csv`` (one row per
+update: throughput, losses, reward terms, training-episode statistics), ``curve.csv``
+(deterministic success and touchdown tilt against wall time), ``checkpoint.pt`` (resumable) and
+the exported bundle of the best evaluated policy in ``policy/``.
+"""
+
+from __future__ import annotations
+
+import csv
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from atmo_deploy.landing import MAX_TOUCHDOWN_SPEED_M_S, SUCCESS_RADIUS_M
+from atmo_deploy.train.config import TrainConfig
+from atmo_deploy.train.domain import DomainRanges
+from atmo_deploy.train.env import AtmoEnv, Step
+from atmo_deploy.train.evaluate import EvalSpec, evaluate
+from atmo_deploy.train.export import bundle_metadata, export_bundle
+from atmo_deploy.train.ppo import DeterministicPolicy, RslVecEnv, build_ppo
+from atmo_deploy.vehicle import Vehicle
+
+CHECKPOINT_FILE = "checkpoint.pt"
+CURVE_FIELDS = ("wall_s", "env_steps", "iteration", "success_rate", "touchdown_tilt_deg_mean",
+                "touchdown_speed_mean", "final_distance_mean", "score")
+
+
+@dataclass
+class TrainResult:
+    """What a run produced.
+
+    Attributes:
+        bundle: directory of the exported policy bundle.
+        env_steps: environment steps trained.
+        wall_s: training wall time (s), evaluations included.
+        evaluation: final evaluation summary of the exported policy.
+        curve: rows of the time-to-quality curve.
+    """
+
+    bundle: Path
+    env_steps: int
+    wall_s: float
+    evaluation: dict[str, Any]
+    curve: list[dict[str, Any]] = field(default_factory=list)
+
+
+def quality_score(summary: dict[str, Any]) -> float:
+    """One number to pick the best policy: success rate times the shortfall of touchdown tilt
+    (below 65 deg) and touchdown speed (above 0.6 m/s), each capped at 1."""
+    tilt = summary["touchdown_tilt_deg_mean"] or 0.0
+    speed = summary["touchdown_speed_mean"] or 10.0
+    return summary["success_rate"] * min(1.0, tilt / 65.0) * min(1.0, 0.6 / max(speed, 1e-6))
+
+
+class _EpisodeStats:
+    """Statistics of training episodes that ended during one iteration (stochastic policy;
+    a belly landing ends the episode as terminated, so it never counts as a success)."""
+
+    def __init__(self) -> None:
+        self.ended = 0
+        self.success = 0
+        self.tilt: list[np.ndarray] = []
+
+    def add(self, step: Step) -> None:
+        done = step.terminated | step.truncated
+        self.ended += int(done.sum())
+        ok = step.truncated & step.first_contact & (step.touchdown_distance < SUCCESS_RADIUS_M) \
+            & (step.touchdown_speed <= MAX_TOUCHDOWN_SPEED_M_S)
+        self.success += int(ok.sum())
+        self.tilt.append(step.touchdown_tilt_rad[done & step.first_contact])
+
+    def summary(self) -> dict[str, float]:
+        tilt = np.concatenate(self.tilt) if self.tilt else np.zeros(0)
+        return {"train_success": self.success / self.ended if self.ended else float("nan"),
+                "train_tilt_deg": float(np.degrees(tilt.mean())) if tilt.size else float("nan"),
+                "episodes_ended": self.ended}
+
+
+def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: str | Path,
+          seed: int = 0, randomization_source: str | None = None, progress: bool = True,
+          device: str = "cpu") -> TrainResult:
+    """Train a policy with ``config`` and export the best one into ``out_dir/policy``.
+
+    A run directory holding ``checkpoint.pt`` resumes from it (same config expected).
+    """
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    torch.set_num_threads(config.run.torch_threads)
+    torch.manual_seed(seed)
+    (out / "config.yaml").write_text(yaml.safe_dump(
+        {**config.to_dict(), "seed": seed, "randomization": randomization_source or "paper"},
+        sort_keys=False))
+    env = AtmoEnv(vehicle, config.env, config.reward, ranges, seed=seed)
+    venv = RslVecEnv(env, device)
+    alg = build_ppo(venv, config.ppo)
+    state = {"iteration": 0, "env_steps": 0, "wall_s": 0.0, "best_score": -1.0,
+             "best_actor": None, "curve": []}
+    checkpoint = out / CHECKPOINT_FILE
+    if checkpoint.exists():
+        saved = torch.load(checkpoint, weights_only=False, map_location=device)
+        alg.load(saved["alg"], None, strict=True)
+        state.update(saved["state"])
+    batch_steps = env.num_envs * config.ppo.horizon
+    run = config.run
+    metrics_file = (out / "metrics.csv").open("a", newline="")
+    metrics_writer: csv.DictWriter | None = None
+    bar = tqdm(total=run.max_env_steps, initial=state["env_steps"], unit="step",
+               disable=not progress, dynamic_ncols=True)
+    start = time.perf_counter() - state["wall_s"]
+    next_eval = (state["curve"][-1]["wall_s"] + run.eval_interval_s) if state["curve"] else 0.0
+    obs = venv.get_observations()
+    alg.train_mode()
+    while True:
+        wall = time.perf_counter() - start
+        if wall >= next_eval or state["env_steps"] >= run.max_env_steps \
+                or wall >= run.max_wall_time_s:
+            _evaluate_into(state, alg, vehicle, config, ranges, seed, wall)
+            next_eval = wall + run.eval_interval_s
+        if state["env_steps"] >= run.max_env_steps or wall >= run.max_wall_time_s:
+            break
+        t0 = time.perf_counter()
+        stats = _EpisodeStats()
+        reward_sum = 0.0
+        with torch.inference_mode():
+            for _ in range(config.ppo.horizon):
+                actions = alg.act(obs)
+                obs, rewards, dones, extras = venv.step(actions)
+                alg.process_env_step(obs, rewards, dones, extras)
+                stats.add(venv.last_step)
+                reward_sum += float(rewards.mean())
+            alg.compute_returns(obs)
+        t1 = time.perf_counter()
+        losses = alg.update()
+        t2 = time.perf_counter()
+        state["iteration"] += 1
+        state["env_steps"] += batch_steps
+        row = {
+            "iteration": state["iteration"], "env_steps": state["env_steps"],
+            "wall_s": round(time.perf_counter() - start, 3),
+            "steps_per_s": round(batch_steps / (t2 - t0), 1),
+            "collect_steps_per_s": round(batch_steps / (t1 - t0), 1),
+            "collect_s": round(t1 - t0, 4), "update_s": round(t2 - t1, 4),
+            "mean_reward": reward_sum / config.ppo.horizon,
+            "learning_rate": alg.learning_rate,
+            "action_std": float(alg.actor.output_std.detach().mean()),
+            **{f"loss_{k}": v for k, v in losses.items()},
+            **stats.summary(),
+            **{k.removeprefix("/"): v for k, v in extras["log"].items()},
+        }
+        if metrics_writer is None:
+            metrics_writer = csv.DictWriter(metrics_file, fieldnames=list(row),
+                                            extrasaction="ignore")
+            if metrics_file.tell() == 0:
+                metrics_writer.writeheader()
+        metrics_writer.writerow(row)
+        metrics_file.flush()
+        bar.update(batch_steps)
+        bar.set_postfix(sps=f"{row['steps_per_s']:.0f}", reward=f"{row['mean_reward']:.4f}",
+                        success=f"{row['train_success']:.2f}",
+                        tilt=f"{row['train_tilt_deg']:.0f}")
+        if state["iteration"] % run.checkpoint_interval == 0:
+            state["wall_s"] = time.perf_counter() - start
+            torch.save({"alg": alg.save(), "state": state}, checkpoint)
+    bar.close()
+    metrics_file.close()
+    state["wall_s"] = time.perf_counter() - start
+    torch.save({"alg": alg.save(), "state": state}, checkpoint)
+    return _export_best(state, alg, vehicle, config, ranges, seed, out, randomization_source)
+
+
+def _evaluate_into(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: TrainConfig,
+                   ranges: DomainRanges, seed: int, wall: float) -> None:
+    policy = DeterministicPolicy(alg.get_policy()).eval()
+    spec = EvalSpec(episodes=config.run.eval_episodes, seed=10_000 + seed + state["iteration"])
+    summary = evaluate(policy, vehicle, spec, config.env, ranges).summary
+    score = quality_score(summary)
+    row = {"wall_s": round(wall, 2), "env_steps": state["env_steps"],
+           "iteration": state["iteration"], **{k: summary[k] for k in CURVE_FIELDS[3:7]},
+           "score": score}
+    state["curve"].append(row)
+    tqdm.write(f"eval @ {wall:7.1f} s, {state['env_steps']:>10d} steps: success "
+               f"{summary['success_rate']:.3f}, tilt {summary['touchdown_tilt_deg_mean']}, "
+               f"speed {summary['touchdown_speed_mean']}, score {score:.3f}")
+    if score >= state["best_score"]:
+        state["best_score"] = score
+        state["best_actor"] = {k: v.clone() for k, v in alg.get_policy().state_dict().items()}
+
+
+def _export_best(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: TrainConfig,
+                 ranges: DomainRanges, seed: int, out: Path,
+                 randomization_source: str | None) -> TrainResult:
+    actor = alg.get_policy()
+    if state["best_actor"] is not None:
+        actor.load_state_dict(state["best_actor"])
+    policy = DeterministicPolicy(actor).eval()
+    spec = EvalSpec(episodes=config.run.final_eval_episodes, seed=20_000 + seed)
+    evaluation = evaluate(policy, vehicle, spec, config.env, ranges).summary
+    with (out / "curve.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(CURVE_FIELDS))
+        writer.writeheader()
+        writer.writerows(state["curve"])
+    metadata = bundle_metadata(
+        vehicle.simulation.control_period, config.env.tilt_rate_min,
+        vehicle=vehicle.to_dict(),
+        randomization={"source": randomization_source or "paper defaults",
+                       **ranges.to_dict()},
+        training={"env_steps": state["env_steps"], "iterations": state["iteration"],
+                  "wall_time_s": round(state["wall_s"], 1), "seed": seed,
+                  "best_eval_score": state["best_score"], "config": config.to_dict()},
+        evaluation={"episodes": spec.episodes, "push": True, "randomize": True,
+                    "deterministic": True, "seed": spec.seed, **evaluation},
+    )
+    bundle = export_bundle(policy, out / "policy", metadata)
+    return TrainResult(bundle=bundle, env_steps=state["env_steps"], wall_s=state["wall_s"],
+                       evaluation=evaluation, curve=state["curve"])
