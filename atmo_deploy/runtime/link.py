@@ -244,11 +244,10 @@ class VehicleLink(ABC):
         self.send_command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM,
                           (1.0 if armed else 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0))
 
-    def takeoff(self, altitude_m: float) -> None:
-        """MAV_CMD_NAV_TAKEOFF to ``altitude_m`` above home (m), then the vehicle holds."""
-        nan = float("nan")
-        self.send_command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF,
-                          (nan, nan, nan, nan, nan, nan, float(altitude_m)))
+    def takeoff(self) -> None:
+        """MAV_CMD_NAV_TAKEOFF with all params NaN (as MAVSDK): PX4 climbs to
+        ``MIS_TAKEOFF_ALT`` above home (param 7 would be an AMSL altitude), then holds."""
+        self.send_command(mavutil.mavlink.MAV_CMD_NAV_TAKEOFF, (float("nan"),) * 7)
 
 
 def _decode_esc_status(payload: bytes, received_s: float) -> EscRpm:

@@ -244,7 +244,7 @@ class FlightSequence:
                    failsafe=True)
         self._phase("takeoff", f"taking off to {cfg.takeoff_alt_m:.2f} m in the vehicle's "
                     "own take-off mode")
-        self._command(lambda: self.link.takeoff(cfg.takeoff_alt_m), MAV.MAV_CMD_NAV_TAKEOFF,
+        self._command(self.link.takeoff, MAV.MAV_CMD_NAV_TAKEOFF,
                       "take-off")
 
         def at_height() -> bool:
