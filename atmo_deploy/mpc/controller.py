@@ -87,7 +87,8 @@ class MPCController:
         self.config = config or MPCConfig()
         self.control_period = self.config.control_period_s
         options = self.config.solver
-        self.model = PredictionModel(vehicle, options.interval_s, options.integrator_steps)
+        self.model = PredictionModel(vehicle, options.interval_s, options.integrator_steps,
+                                     options.compile_linearisation)
         self._solver = RTISolver(self.model, options)
         self._reference = DescentReference(self.config.reference)
         self.reset()

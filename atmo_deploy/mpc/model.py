@@ -25,6 +25,7 @@ with c = C - B in body axes and tau_C the moment about C.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import casadi as ca
@@ -136,6 +137,10 @@ class PredictionModel:
         vehicle: the vehicle whose parameters define the model.
         interval_s: shooting interval (s) of :attr:`step` and :attr:`linearised`.
         integrator_steps: RK4 steps per shooting interval.
+        compile_linearisation: JIT-compile :attr:`linearised` with the system C compiler
+            (CasADi ``shell`` compiler, -O2): about 1 s once, then about 7 times faster than
+            CasADi's virtual machine. When no compiler works it warns and keeps the virtual
+            machine; :attr:`compiled` says which.
 
     Attributes:
         dynamics: ``f(x, u, tilt) -> x_dot``.
@@ -144,11 +149,13 @@ class PredictionModel:
             S matrix (rows per motor: world force | body moment).
         step: ``F(x, u, tilt) -> x_next`` over one shooting interval.
         linearised: ``(x, u, tilt) -> (x_next, A, B)`` with A = dF/dx, B = dF/du.
+        compiled: :attr:`linearised` is JIT-compiled native code.
         hover_command: normalised command per motor (all equal) whose vertical thrust carries
             the weight at a given tilt (rad); used as the flight-cost input reference.
     """
 
-    def __init__(self, vehicle: Vehicle, interval_s: float, integrator_steps: int = 1) -> None:
+    def __init__(self, vehicle: Vehicle, interval_s: float, integrator_steps: int = 1,
+                 compile_linearisation: bool = False) -> None:
         self.vehicle = vehicle
         self.interval_s = interval_s
         self.gravity = vehicle.simulation.gravity
@@ -170,11 +177,20 @@ class PredictionModel:
                                     ["x", "u", "tilt"], ["x_dot"])
         self.step = self._integrator(interval_s, integrator_steps)
         x_next = self.step(x, u, tilt)
-        self.linearised = ca.Function(
-            "atmo_linearised", [x, u, tilt],
-            [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)],
-            ["x", "u", "tilt"], ["x_next", "A", "B"],
-        )
+        outputs = [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)]
+        self.compiled = False
+        if compile_linearisation:
+            jit = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
+            try:
+                self.linearised = ca.Function("atmo_linearised", [x, u, tilt], outputs,
+                                              ["x", "u", "tilt"], ["x_next", "A", "B"], jit)
+                self.compiled = True
+            except RuntimeError as error:
+                warnings.warn(f"MPC linearisation not compiled ({error}); using CasADi's "
+                              "virtual machine, slower", RuntimeWarning, stacklevel=2)
+        if not self.compiled:
+            self.linearised = ca.Function("atmo_linearised", [x, u, tilt], outputs,
+                                          ["x", "u", "tilt"], ["x_next", "A", "B"])
         self._wheels = ca.Function("wheels", [tilt], [shape.rotor_positions, shape.thrust_axes])
         self.wheel_radius = vehicle.geometry.wheel_radius
         self.wheel_half_width = vehicle.geometry.wheel_half_width

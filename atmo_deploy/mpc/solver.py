@@ -38,12 +38,15 @@ class SolverOptions:
         nodes: N, number of shooting intervals.
         integrator_steps: RK4 steps per shooting interval.
         qp_solver: CasADi conic plugin for the condensed QP (``daqp``, ``osqp``, ``qpoases``).
+        compile_linearisation: JIT-compile the model's linearisation (see
+            :class:`~atmo_deploy.mpc.model.PredictionModel`).
     """
 
     horizon_s: float = 2.0
     nodes: int = 20
     integrator_steps: int = 1
     qp_solver: str = "daqp"
+    compile_linearisation: bool = True
 
     @property
     def interval_s(self) -> float:
