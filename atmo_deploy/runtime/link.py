@@ -36,6 +36,8 @@ TILT_DEBUG_NAME = "TILT"  # DEBUG_VECT carrying the tilt encoder (docs/mavlink.m
 #: ESC_STATUS (291) is not in pymavlink 2.4.50's dialects; it arrives as an unknown message.
 ESC_STATUS_TYPE = "UNKNOWN_291"
 _ESC_STATUS = struct.Struct("<Q4i4f4fB")  # time_usec, rpm[4], voltage[4], current[4], index
+MAVLINK2_MAGIC = 0xFD
+MAVLINK2_HEADER = 10  # magic, len, incompat, compat, seq, sysid, compid, msgid[3]
 
 
 class FlightMode(Enum):
@@ -352,9 +354,11 @@ class MavlinkLink(VehicleLink):
             return None
 
     def _decode(self, msg, received_s: float) -> LinkEvent | None:
+        kind = msg.get_type()
+        if kind == ESC_STATUS_TYPE:
+            return self._decode_unknown_esc(bytes(msg.data), received_s)
         if msg.get_srcSystem() != self._target:
             return None
-        kind = msg.get_type()
         if kind == "ODOMETRY":
             return Odometry(
                 time_us=int(msg.time_usec),
@@ -387,8 +391,6 @@ class MavlinkLink(VehicleLink):
                 return None
             return TiltFeedback(time_us=int(msg.time_usec), angle_rad=float(msg.x),
                                 received_s=received_s)
-        if kind == ESC_STATUS_TYPE:
-            return _decode_esc_status(bytes(msg.get_payload()), received_s)
         if kind == "SYSTEM_TIME":
             return VehicleTime(time_us=int(msg.time_boot_ms) * 1000, received_s=received_s)
         if kind == "PARAM_VALUE":
@@ -399,6 +401,15 @@ class MavlinkLink(VehicleLink):
             return StatusText(text=str(msg.text), severity=int(msg.severity),
                               received_s=received_s)
         return None
+
+    def _decode_unknown_esc(self, packet: bytes, received_s: float) -> EscRpm | None:
+        """ESC_STATUS from the raw MAVLink 2 packet pymavlink hands over as unknown."""
+        if len(packet) < MAVLINK2_HEADER or packet[0] != MAVLINK2_MAGIC:
+            return None
+        if packet[5] != self._target:
+            return None
+        return _decode_esc_status(packet[MAVLINK2_HEADER:MAVLINK2_HEADER + packet[1]],
+                                  received_s)
 
     @staticmethod
     def _velocity_ned(msg) -> np.ndarray:
