@@ -39,6 +39,7 @@ ROTOR_SITES = tuple(f"rotor{i + 1}" for i in range(NUM_ROTORS))
 WHEEL_GEOMS = tuple(f"wheel{i + 1}" for i in range(NUM_ROTORS))
 WHEEL_CONTACT_SENSORS = tuple(f"wheel{i + 1}_contact" for i in range(NUM_ROTORS))
 BASE_CONTACT_SENSOR = "base_contact"
+COM_VELOCITY_SENSOR = "com_velocity"
 BASE_GEOM = "base_collision"
 TILT_ACTUATOR = "tilt"
 TILT_SENSOR = "tilt_encoder"
@@ -185,6 +186,7 @@ def _sensors_xml() -> str:
         f'    <gyro name="{GYRO_SENSOR}" site="imu"/>',
         f'    <accelerometer name="{ACCEL_SENSOR}" site="imu"/>',
         f'    <jointpos name="{TILT_SENSOR}" joint="base_to_arml"/>',
+        f'    <subtreelinvel name="{COM_VELOCITY_SENSOR}" body="{BASE_BODY}"/>',
     ]
     lines += [
         f'    <contact name="{WHEEL_CONTACT_SENSORS[i]}" geom1="{WHEEL_GEOMS[i]}" '

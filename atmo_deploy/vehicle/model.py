@@ -16,6 +16,7 @@ from atmo_deploy.vehicle.mjcf import (
     ARM_JOINT,
     BASE_BODY,
     BASE_CONTACT_SENSOR,
+    COM_VELOCITY_SENSOR,
     GYRO_SENSOR,
     MOTOR_NAMES,
     ROTOR_SITES,
@@ -56,6 +57,7 @@ class ModelIndex:
         tilt_act: act address of the tilt integrator (s at full rate).
         rotor_sites: site ids of ``rotor1``..``rotor4``.
         gyro, accelerometer, tilt_encoder: sensordata slices.
+        com_velocity: sensordata slice of the whole robot's COM velocity (m/s, world ENU).
         wheel_contact: sensordata addresses of each wheel's (found, force xyz) block.
         base_contact: sensordata address of the base box's (found, force xyz) block.
     """
@@ -73,6 +75,7 @@ class ModelIndex:
     gyro: slice
     accelerometer: slice
     tilt_encoder: slice
+    com_velocity: slice
     wheel_contact: tuple[int, ...]
     base_contact: int
 
@@ -106,6 +109,7 @@ class ModelIndex:
             gyro=sensor(GYRO_SENSOR),
             accelerometer=sensor(ACCEL_SENSOR),
             tilt_encoder=sensor(TILT_SENSOR),
+            com_velocity=sensor(COM_VELOCITY_SENSOR),
             wheel_contact=tuple(sensor(n).start for n in WHEEL_CONTACT_SENSORS),
             base_contact=sensor(BASE_CONTACT_SENSOR).start,
         )
