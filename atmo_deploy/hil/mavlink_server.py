@@ -336,10 +336,10 @@ class MavlinkServer:
             params = [message.param1, message.param2, message.param3, message.param4,
                       float(message.x), float(message.y), message.z]
         result = self._run_command(emulator, int(message.command), params)
+        self._flush_messages(emulator)  # a denial's STATUSTEXT goes out before its ACK
         self._send(emulator, self._mav.command_ack_encode(
             message.command, result, 0, 0, message.get_srcSystem(),
             message.get_srcComponent()))
-        self._flush_messages(emulator)
 
     def _run_command(self, emulator: Emulator, command: int, p: list[float]) -> int:
         commander, now, estimate = emulator.commander, emulator.time_s, emulator.estimate
