@@ -2,7 +2,8 @@
 
 Solve time is the wall time of ``MPCController.act`` on ticks that ran an RTI step (linearise,
 condense, QP), measured over ``REPEATS`` nominal landings from 1.25 m in MuJoCo. The target is
-the paper's 150 Hz (6.7 ms). The machines are shared, so the note gives the load average.
+the paper's 150 Hz (6.7 ms). The machines are shared, so the note gives the load average, and
+the thread CPU time per tick is reported next to the wall time.
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ class _Timed:
         self.inner = inner
         self.name, self.control_period = inner.name, inner.control_period
         self.solve_ms: list[float] = []
+        self.solve_cpu_ms: list[float] = []
 
     def reset(self) -> None:
         self.inner.reset()
@@ -36,6 +38,7 @@ class _Timed:
         command = self.inner.act(state)
         if self.inner.last_status in ("ok", "hold"):
             self.solve_ms.append(self.inner.last_solve_ms)
+            self.solve_cpu_ms.append(self.inner.last_solve_cpu_ms)
         return command
 
 
@@ -45,7 +48,7 @@ def run() -> list[dict]:
     started = time.perf_counter()
     results = [fly_episode(timed, vehicle, duration_s=DURATION_S) for _ in range(REPEATS)]
     episode_s = (time.perf_counter() - started) / REPEATS
-    solve = np.asarray(timed.solve_ms)
+    solve, cpu = np.asarray(timed.solve_ms), np.asarray(timed.solve_cpu_ms)
     outcome = results[-1].outcome
     load = f"{len(solve)} RTI ticks over {REPEATS} landings; load average {os.getloadavg()[0]:.1f}"
     area = "mpc"
@@ -56,6 +59,11 @@ def run() -> list[dict]:
          "value": float(np.percentile(solve, 99)), "unit": "ms", "target": "<= 6.7", "note": load},
         {"area": area, "metric": "solve time per tick max", "value": float(solve.max()),
          "unit": "ms", "note": load},
+        {"area": area, "metric": "solve CPU time per tick p50", "value": float(np.median(cpu)),
+         "unit": "ms", "note": "thread CPU time: leaves out preemption by other processes"},
+        {"area": area, "metric": "solve CPU time per tick p99",
+         "value": float(np.percentile(cpu, 99)), "unit": "ms",
+         "note": "thread CPU time: leaves out preemption by other processes"},
         {"area": area, "metric": "nominal landing touchdown tilt",
          "value": float(np.degrees(outcome.touchdown_tilt_rad[0])), "unit": "deg",
          "target": ">= 55", "note": "from 1.25 m, no disturbance (paper hardware: 60)"},

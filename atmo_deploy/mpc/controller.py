@@ -74,6 +74,8 @@ class MPCController:
 
     Attributes:
         last_solve_ms: wall time of the last :meth:`act` (ms): linearisation, condensing, QP.
+        last_solve_cpu_ms: CPU time of this thread in the last :meth:`act` (ms); unlike the
+            wall time it leaves out time during which other processes held the core.
         last_status: ``"ok"``, ``"hold"`` (following the last feasible plan), ``"failsafe"`` or
             ``"grounded"``.
         last_plan: states (N + 1, 12) of the last feasible plan (NED/FRD, rel. goal).
@@ -102,18 +104,20 @@ class MPCController:
         self._last_height_m = 0.0
         self._last_tilt_rad = 0.0
         self.last_solve_ms = 0.0
+        self.last_solve_cpu_ms = 0.0
         self.last_status = "ok"
         self.last_plan = self._solver.states.copy()
         self.last_inputs = self._solver.inputs.copy()
 
     def act(self, state: VehicleState) -> Command:
         """One MPC tick: the command for the next control period (never raises)."""
-        started = time.perf_counter()
+        started, started_cpu = time.perf_counter(), time.thread_time()
         try:
             command = self._act(state)
         except (ValueError, FloatingPointError, RuntimeError, np.linalg.LinAlgError):
             command = self._fallback(state)
         self.last_solve_ms = (time.perf_counter() - started) * 1e3
+        self.last_solve_cpu_ms = (time.thread_time() - started_cpu) * 1e3
         return command
 
     def _act(self, state: VehicleState) -> Command:

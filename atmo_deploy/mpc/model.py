@@ -191,9 +191,8 @@ class PredictionModel:
         if not self.compiled:
             self.linearised = ca.Function("atmo_linearised", [x, u, tilt], outputs,
                                           ["x", "u", "tilt"], ["x_next", "A", "B"])
-        self._wheels = ca.Function("wheels", [tilt], [shape.rotor_positions, shape.thrust_axes])
-        self.wheel_radius = vehicle.geometry.wheel_radius
-        self.wheel_half_width = vehicle.geometry.wheel_half_width
+        self._clearance = ca.Function("wheel_clearance", [x, tilt],
+                                      [self._wheel_clearance(x, shape, vehicle)])
         vertical = -ca.sum2(wrench[2, :])  # upward force at unit command on all motors (N)
         self._hover = ca.Function("hover", [tilt], [self.mass * self.gravity / vertical])
 
@@ -212,6 +211,18 @@ class PredictionModel:
         theta_dot = ca.cos(phi) * q - ca.sin(phi) * r
         psi_dot = (ca.sin(phi) * q + ca.cos(phi) * r) / ca.cos(theta)
         return ca.vertcat(velocity, psi_dot, theta_dot, phi_dot, accel_b, omega_dot)
+
+    @staticmethod
+    def _wheel_clearance(x: ca.SX, shape: BodyGeometry, vehicle: Vehicle) -> ca.SX:
+        down = _euler_rotation(x[3], x[4], x[5])[2, :]  # world z (down) of the body axes
+        radius, half_width = vehicle.geometry.wheel_radius, vehicle.geometry.wheel_half_width
+        lowest = []
+        for i in range(NU):
+            axis_z = down @ shape.thrust_axes[:, i]
+            lowest.append(x[2] + down @ shape.rotor_positions[:, i]
+                          + radius * ca.sqrt(ca.fmax(1.0 - axis_z**2, 0.0))
+                          + half_width * ca.fabs(axis_z))
+        return -ca.mmax(ca.vertcat(*lowest))
 
     def _integrator(self, interval_s: float, steps: int) -> ca.Function:
         x = ca.SX.sym("x", NX)
@@ -233,13 +244,7 @@ class PredictionModel:
         The wheels are cylinders (the vehicle's wheel radius and half width) centred on the
         rotors, coaxial with them; ``state`` is the MPC state (12,), with z relative to the goal.
         """
-        centres, axes = (np.asarray(a) for a in self._wheels(tilt_rad))
-        rotation = np.asarray(_euler_rotation(state[3], state[4], state[5]))
-        centres_z = state[2] + rotation[2] @ centres  # NED, down positive
-        axes_z = rotation[2] @ axes
-        lowest = (centres_z + self.wheel_radius * np.sqrt(np.clip(1.0 - axes_z**2, 0.0, 1.0))
-                  + self.wheel_half_width * np.abs(axes_z))
-        return float(-np.max(lowest))
+        return float(self._clearance(state, tilt_rad))
 
     def hover_command(self, tilt_rad: float) -> float:
         """Equal command on all motors whose vertical thrust equals the weight (may exceed 1)."""
