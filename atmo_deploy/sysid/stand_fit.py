@@ -1,0 +1,300 @@
+"""All fits of one thrust-stand recording: static maps on settled step means, dynamics on the
+time series where its rate allows (minimum-rate rule: median rate >= 10 / T_m)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from atmo_deploy.sysid.dynamic_fit import LagData, LagFit, fit_delay_and_lag, fit_rise_fall
+from atmo_deploy.sysid.estimate import (
+    Estimate,
+    linear_block_bootstrap,
+    percentile_interval,
+    r_squared,
+)
+from atmo_deploy.sysid.lag_model import event_grid, lagged_response
+from atmo_deploy.sysid.stand_csv import StandData
+from atmo_deploy.sysid.static_fit import (
+    TORQUE_SIGNAL_TO_NOISE,
+    RowSelection,
+    fit_k_omega_squared,
+    fit_moment_coefficient,
+    fit_thrust_curve,
+    select_rows,
+)
+
+RATE_FACTOR = 10.0  # minimum sample rate = RATE_FACTOR / T_m
+SETTLED_FRACTION = 0.2  # the last 20 % of each step's rows are its settled part
+MIN_STEPS = 3  # steps of at least MIN_STEP_SIZE (normalised thrust) needed for dynamics
+MIN_STEP_SIZE = 0.05
+MAX_DYNAMIC_SAMPLES = 30_000  # longer logs: the dynamic fit uses a contiguous middle part
+MAX_MODEL_ROWS = 300_000  # longer logs: the model regression takes every k-th row
+DELAY_MAX_S = 0.1
+
+
+@dataclass
+class StandSettings:
+    """Settings of a stand fit (command mapping and the nominal T_m of the rate rule)."""
+
+    pwm_min: float
+    pwm_max: float
+    nominal_time_constant_s: float
+    seed: int
+
+
+@dataclass
+class StandFit:
+    """Estimates and plot data of one stand file."""
+
+    name: str
+    estimates: list[Estimate]
+    warnings: list[str]
+    steps: StepTable
+    selection: RowSelection
+    curve: tuple[float, float, float] | None = None  # c_T, f, u0
+    moment: float | None = None
+    dynamics: tuple[LagData, LagFit, LagFit] | None = None
+    summary: dict[str, float] = field(default_factory=dict)
+
+
+@dataclass
+class StepTable:
+    """Runs of constant command: settled means per step (SI units)."""
+
+    command_us: np.ndarray
+    thrust_n: np.ndarray
+    torque_nm: np.ndarray | None
+    rpm: np.ndarray | None
+    hold_s: np.ndarray
+    start_index: np.ndarray
+
+
+def step_table(data: StandData, order: np.ndarray) -> StepTable:
+    """Group rows (in ``order``) into runs of constant command and average their settled end."""
+    command = data.command_us[order]
+    starts = np.flatnonzero(np.r_[True, command[1:] != command[:-1]])
+    stops = np.r_[starts[1:], len(command)]
+    lengths = stops - starts
+    settled_from = stops - np.maximum(1, np.ceil(SETTLED_FRACTION * lengths).astype(int))
+    row_step = np.repeat(np.arange(len(starts)), lengths)
+    position = np.arange(len(command))
+    settled = position >= settled_from[row_step]
+    counts = np.bincount(row_step[settled], minlength=len(starts))
+
+    def means(values: np.ndarray | None) -> np.ndarray | None:
+        if values is None:
+            return None
+        sums = np.bincount(row_step[settled], weights=values[order][settled],
+                           minlength=len(starts))
+        return sums / counts
+
+    time = data.time_s[order]
+    hold = np.r_[time[starts[1:]], time[-1]] - time[starts]
+    thrust = means(data.thrust_n)
+    assert thrust is not None
+    return StepTable(command[starts], thrust, means(data.torque_nm), means(data.rpm), hold,
+                     starts)
+
+
+def fit_stand(data: StandData, settings: StandSettings) -> StandFit:
+    """Static and (where the rate allows) dynamic fits of one stand recording."""
+    name = data.path.name
+    warnings = list(data.warnings)
+    order = np.argsort(data.time_s, kind="stable")
+    backwards = int(np.sum(np.diff(data.time_s) < 0))
+    if backwards:
+        warnings.append(f"{name}: time goes backwards at {backwards} rows; rows sorted by time "
+                        f"(clock jump or logging glitch)")
+    steps = step_table(data, order)
+    selection = select_rows(steps.command_us, steps.thrust_n, steps.rpm, settings.pwm_min,
+                            settings.pwm_max, name)
+    warnings.extend(selection.notes)
+    c_t, f = fit_thrust_curve(selection, name)
+    k = fit_k_omega_squared(selection, steps.rpm, name)
+    torque = None if steps.torque_nm is None else steps.torque_nm[selection.used]
+    c_m, notes = fit_moment_coefficient(selection.thrust_n[selection.used], torque, name,
+                                        "stand static: torque = c_M thrust + bias on settled "
+                                        "step means")
+    warnings.extend(notes)
+    result = StandFit(name, [c_t, f, k, c_m], warnings, steps, selection)
+    if c_t.value is not None and f.value is not None:
+        result.curve = (c_t.value, f.value, c_t.quality.get("dead_zone_u", 0.0))
+    result.moment = c_m.value
+    duration = float(data.time_s.max() - data.time_s.min())
+    rate = _median_rate(data.time_s[order])
+    result.summary = {"rows": data.rows, "steps": len(steps.command_us), "duration_s": duration,
+                      "rate_hz": rate}
+    dynamic = _fit_dynamics(data, order, steps, result, rate, settings)
+    result.estimates.extend(dynamic)
+    return result
+
+
+def _median_rate(time_s: np.ndarray) -> float:
+    intervals = np.diff(time_s)
+    intervals = intervals[intervals > 0]
+    return float(1.0 / np.median(intervals)) if intervals.size else 0.0
+
+
+def _null_dynamics(reason: str, name: str, n: int = 0) -> list[Estimate]:
+    method = "stand dynamic: delayed first-order lag, joint fit"
+    return [Estimate.null(p, "s", reason, method, n, name)
+            for p in ("T_m", "T_m_rise", "T_m_fall", "latency")]
+
+
+def _fit_dynamics(data: StandData, order: np.ndarray, steps: StepTable, result: StandFit,
+                  rate: float, settings: StandSettings) -> list[Estimate]:
+    name = data.path.name
+    nominal = settings.nominal_time_constant_s
+    needed = RATE_FACTOR / nominal
+    if rate < needed:
+        return _null_dynamics(f"sample rate {rate:.3g} Hz is too low for a {nominal:.3g} s time "
+                              f"constant (need >= {needed:.3g} Hz = {RATE_FACTOR:g}/T_m)", name)
+    if result.curve is None:
+        return _null_dynamics("no thrust curve to map commands to thrust", name)
+    _, f, u0 = result.curve
+    u = (data.command_us[order] - settings.pwm_min) / (settings.pwm_max - settings.pwm_min)
+    v = np.clip((u - u0) / (1 - u0), 0.0, None)
+    fraction = f * v * v + (1 - f) * v
+    starts = steps.start_index
+    large = int(np.sum(np.abs(np.diff(fraction[starts])) >= MIN_STEP_SIZE))
+    if large < MIN_STEPS:
+        return _null_dynamics(f"only {large} command steps larger than {MIN_STEP_SIZE:.0%} of "
+                              f"full thrust (need {MIN_STEPS})", name)
+    time = data.time_s[order]
+    measurement, signal = ((data.rpm[order] / 1000.0) ** 2, "RPM^2") if data.rpm is not None \
+        else (data.thrust_n[order], "thrust")
+    first, last = _dynamic_window(starts, len(time))
+    if first > 0 or last < len(time):
+        result.warnings.append(f"{name}: dynamic fit uses rows {first}-{last} "
+                               f"(t = {time[first]:.1f}-{time[last - 1]:.1f} s) of {len(time)}")
+    in_window = np.flatnonzero((starts >= first) & (starts < last))
+    block = np.searchsorted(starts[in_window], np.arange(first, last), side="right") - 1
+    # the step before the window sets the state the window starts from
+    step_starts = starts[max(in_window[0] - 1, 0): in_window[-1] + 1]
+    window = slice(first, last)
+    symmetric_data = LagData(time[step_starts], np.vstack([v[step_starts], v[step_starts] ** 2]),
+                             time[window], measurement[window], block)
+    resolution = 1.0 / rate
+    symmetric = fit_delay_and_lag(symmetric_data, DELAY_MAX_S, resolution, nominal,
+                                  seed=settings.seed)
+    rise_fall = fit_rise_fall(LagData(symmetric_data.command_time_s,
+                                      fraction[step_starts][None, :], symmetric_data.
+                                      measurement_time_s, symmetric_data.measurement, block),
+                              symmetric, resolution, seed=settings.seed)
+    asymmetric = (rise_fall.rise_ci95[1] < rise_fall.fall_ci95[0]
+                  or rise_fall.fall_ci95[1] < rise_fall.rise_ci95[0])
+    chosen = rise_fall if asymmetric else symmetric
+    result.dynamics = (symmetric_data, symmetric, rise_fall)
+    if rate < RATE_FACTOR / symmetric.time_constant_s:
+        reason = (f"sample rate {rate:.3g} Hz is too low for the fitted "
+                  f"{symmetric.time_constant_s:.3g} s time constant (need >= "
+                  f"{RATE_FACTOR / symmetric.time_constant_s:.3g} Hz)")
+        return _null_dynamics(reason, name, symmetric.n)
+    settle = 5 * max(rise_fall.rise_s, rise_fall.fall_s) + chosen.delay_s
+    short = int(np.sum(steps.hold_s[:-1] < settle))
+    if short:
+        result.warnings.append(f"{name}: {short} steps are held shorter than 5 T_m + delay "
+                               f"({settle:.2f} s)")
+    _refit_static_on_model(data, order, steps, result, chosen, v, fraction, asymmetric)
+    method = (f"stand dynamic: delayed first-order lag on {signal}, exact discretisation, "
+              f"joint delay/T_m least squares, block bootstrap over {symmetric.blocks} steps")
+    rf_method = method.replace("joint delay/T_m", "joint delay/T_rise/T_fall")
+    return [
+        Estimate("T_m", symmetric.time_constant_s, "s", method, symmetric.rise_ci95,
+                 symmetric.n, {"r2": symmetric.r2, "rmse": symmetric.rmse}, source=name),
+        Estimate("T_m_rise", rise_fall.rise_s, "s", rf_method, rise_fall.rise_ci95,
+                 rise_fall.n, {"r2": rise_fall.r2, "rmse": rise_fall.rmse}, source=name),
+        Estimate("T_m_fall", rise_fall.fall_s, "s", rf_method, rise_fall.fall_ci95,
+                 rise_fall.n, {"r2": rise_fall.r2, "rmse": rise_fall.rmse}, source=name),
+        Estimate("latency", chosen.delay_s, "s",
+                 (rf_method if asymmetric else method) + " (actuation dead time)",
+                 chosen.delay_ci95, chosen.n, {"resolution_s": resolution}, source=name),
+    ]
+
+
+def _refit_static_on_model(data: StandData, order: np.ndarray, steps: StepTable,
+                           result: StandFit, lag: LagFit, v: np.ndarray, fraction: np.ndarray,
+                           asymmetric: bool) -> None:
+    """Replace the step-mean c_T/thr_mdl_fac/c_M by regressions on the lagged command.
+
+    Every row counts (transients included), except deadband and saturated steps. Symmetric lag:
+    thrust = a F[v] + b F[v^2] + bias gives c_T = a + b and f = b / c_T; asymmetric lag:
+    thrust = c_T F[g(v)] + bias with f kept from the step means.
+    """
+    name = data.path.name
+    time = data.time_s[order]
+    starts = steps.start_index
+    step_of_row = np.searchsorted(starts, np.arange(len(time)), side="right") - 1
+    selection = result.selection
+    bias = selection.thrust_bias_n
+    idle = selection.u <= 0.005
+    keep = (selection.used | idle)[step_of_row]
+    stride = int(np.ceil(keep.sum() / MAX_MODEL_ROWS))
+    if stride > 1:
+        thinned = np.zeros_like(keep)
+        thinned[np.flatnonzero(keep)[::stride]] = True
+        keep = thinned
+        result.warnings.append(f"{name}: model regression uses every {stride}th row")
+    grid = event_grid(time[starts], lag.delay_s, time[keep])
+    bases = [fraction[starts]] if asymmetric else [v[starts], v[starts] ** 2]
+    lagged = np.column_stack([lagged_response(grid, b, lag.rise_s, lag.fall_s) for b in bases]
+                             + [np.ones(int(keep.sum()))])
+    thrust = data.thrust_n[order][keep] - bias
+    block = step_of_row[keep]
+    coefficients, replicates = linear_block_bootstrap(lagged, thrust, block)
+    fitted = lagged @ coefficients
+    r2 = r_squared(thrust, fitted)
+    method = ("stand dynamic model: thrust regressed on the lagged command "
+              f"({'rise/fall' if asymmetric else 'symmetric'} lag), block bootstrap over steps")
+    if asymmetric:
+        c_t_reps = replicates[:, 0]
+        c_t = float(coefficients[0])
+        f_estimate = None
+    else:
+        c_t = float(coefficients[0] + coefficients[1])
+        c_t_reps = replicates[:, 0] + replicates[:, 1]
+        f_reps = replicates[:, 1] / c_t_reps
+        f_value = float(coefficients[1] / c_t)
+        f_estimate = Estimate("thr_mdl_fac", f_value, "-", method, percentile_interval(f_reps),
+                              len(thrust), {"r2": r2}, source=name)
+    quality = {"r2": r2, "rmse_n": float(np.sqrt(np.mean((thrust - fitted) ** 2))),
+               "dead_zone_u": result.curve[2] if result.curve else 0.0}
+    replacements = {"c_T": Estimate("c_T", c_t, "N", method, percentile_interval(c_t_reps),
+                                    len(thrust), quality, source=name)}
+    if f_estimate is not None and 0.0 <= f_estimate.value <= 1.0:
+        replacements["thr_mdl_fac"] = f_estimate
+    if data.torque_nm is not None:
+        torque = data.torque_nm[order][keep]
+        modelled = (fitted - coefficients[-1])[:, None]
+        design = np.column_stack([modelled, np.ones(len(torque))])
+        slope, slope_reps = linear_block_bootstrap(design, torque, block)
+        torque_fit = design @ slope
+        noise = float(np.std(torque - torque_fit))
+        explained = abs(slope[0]) * float(np.ptp(modelled))
+        if explained >= TORQUE_SIGNAL_TO_NOISE * noise:
+            low, high = sorted(abs(x) for x in percentile_interval(np.sign(slope[0])
+                                                                    * slope_reps[:, 0]))
+            replacements["c_M"] = Estimate(
+                "c_M", abs(float(slope[0])), "m",
+                "stand dynamic model: torque = c_M x modelled thrust + bias, block bootstrap",
+                (low, high), len(torque), {"r2": r_squared(torque, torque_fit)}, source=name)
+    result.estimates = [replacements.get(e.name, e) for e in result.estimates]
+    if "c_T" in replacements:
+        curve_f = replacements.get("thr_mdl_fac")
+        result.curve = (c_t, curve_f.value if curve_f else result.curve[1], result.curve[2]) \
+            if result.curve else None
+
+
+def _dynamic_window(starts: np.ndarray, rows: int) -> tuple[int, int]:
+    """A contiguous range of whole steps with at most MAX_DYNAMIC_SAMPLES rows (middle)."""
+    if rows <= MAX_DYNAMIC_SAMPLES:
+        return 0, rows
+    centre = rows // 2
+    first_index = int(np.searchsorted(starts, centre - MAX_DYNAMIC_SAMPLES // 2))
+    first = int(starts[min(first_index, len(starts) - 1)])
+    limit = first + MAX_DYNAMIC_SAMPLES
+    last_index = int(np.searchsorted(starts, limit, side="right")) - 1
+    last = int(starts[last_index]) if last_index > first_index else min(limit, rows)
+    return first, last
