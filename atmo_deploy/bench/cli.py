@@ -1,23 +1,189 @@
-"""`atmo-bench`: disturbance and actuator-failure benchmark (issue: bench)."""
+"""`atmo-bench`: the paper's push-recovery and actuator-failure benchmark, RL against MPC.
+
+    atmo-bench disturbance --controller rl --policy policies/atmo --controller mpc -o out
+    atmo-bench disturbance --controller rl --policy policies/atmo --failure -o out-failure
+    atmo-bench compare out out-failure -o compare.png
+"""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
+import time
+from pathlib import Path
 
+from tqdm import tqdm
+
+from atmo_deploy.bench.figures import compare_figure, heatmap_figure
+from atmo_deploy.bench.grid import CONDITIONS, parse_grid
+from atmo_deploy.bench.results import ResultRow, read_csv, summarize, write_csv, write_json
+from atmo_deploy.bench.runners import (
+    BenchConditions,
+    iter_runs,
+    run_controller_grid,
+    run_policy_grid,
+)
 from atmo_deploy.errors import AtmoError, run_cli
+from atmo_deploy.vehicle import load_vehicle
+
+MODEL_BASED = ("mpc",)
+
+
+def _conditions(args: argparse.Namespace) -> list[str]:
+    if args.all_conditions:
+        return list(CONDITIONS)
+    return ["failure"] if args.failure else ["nominal"]
+
+
+def _check_controllers(args: argparse.Namespace) -> list[str]:
+    controllers = args.controller or ["rl"]
+    if len(set(controllers)) != len(controllers):
+        raise AtmoError("each --controller may be given once")
+    policies = [c for c in controllers if c not in MODEL_BASED]
+    if len(policies) > 1:
+        raise AtmoError("at most one policy controller per run (one --policy)")
+    if policies and args.policy is None:
+        raise AtmoError(f"--controller {policies[0]} needs --policy DIR_OR_FILE")
+    if args.policy is not None and not Path(args.policy).exists():
+        raise AtmoError(f"--policy {args.policy}: no such file or directory")
+    return controllers
+
+
+def _run_mujoco(args: argparse.Namespace, controllers: list[str]) -> tuple[list[ResultRow], dict]:
+    vehicle = load_vehicle(args.vehicle)
+    grid = parse_grid(args.grid)
+    conditions = BenchConditions(observation_noise=args.noise)
+    rows: list[ResultRow] = []
+    timings: dict[str, float] = {}
+    runs = list(iter_runs(controllers, _conditions(args), args.seeds))
+    total = sum(grid.size for _ in runs)
+    with tqdm(total=total, desc="atmo-bench", unit="episode", file=sys.stderr,
+              disable=args.quiet) as bar:
+        for controller, condition, seed in runs:
+            bar.set_postfix_str(f"{controller}/{condition}/seed {seed}")
+            started = time.perf_counter()
+            if controller in MODEL_BASED:
+                rows += run_controller_grid(controller, vehicle, grid, condition, seed,
+                                            conditions, workers=args.workers,
+                                            ray_address=args.ray, progress=bar.update)
+            else:
+                rows += run_policy_grid(args.policy, vehicle, grid, condition, seed,
+                                        conditions, name=controller)
+                bar.update(grid.size)
+            key = f"{controller}/{condition}"
+            timings[key] = timings.get(key, 0.0) + time.perf_counter() - started
+    config = {"grid": args.grid, "seeds": args.seeds, "backend": args.backend,
+              "conditions": conditions.__dict__, "policy": args.policy,
+              "vehicle": args.vehicle or "ATMO defaults", "wall_s": timings}
+    return rows, config
+
+
+def _cmd_disturbance(args: argparse.Namespace) -> int:
+    controllers = _check_controllers(args)
+    if args.seeds < 1:
+        raise AtmoError("--seeds must be at least 1")
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    if args.backend == "hil":
+        from atmo_deploy.bench.hil_backend import run_hil
+
+        rows, config = run_hil(args, controllers, _conditions(args))
+    else:
+        rows, config = _run_mujoco(args, controllers)
+    write_csv(rows, out / "results.csv")
+    summary = {"config": config, "results": summarize(rows)}
+    write_json(summary, out / "summary.json")
+    figures = [heatmap_figure(rows, condition, out / f"heatmap_{condition}.png")
+               for condition in sorted({r.condition for r in rows})]
+    _print_summary(summary["results"])
+    print(f"wrote {out / 'results.csv'}, {out / 'summary.json'}, "
+          + ", ".join(str(f) for f in figures))
+    return 0
+
+
+def _print_summary(results: dict[str, dict], prefix: str = "") -> None:
+    header = (f"{'run':<28} {'n':>4} {'success':>8} {'recovered':>9} {'v_td mean':>9} "
+              f"{'d_final':>8} {'tilt_td':>8} {'ok up to':>9}")
+    print(header)
+    for key, entry in results.items():
+        def number(name: str, fmt: str, entry: dict = entry) -> str:
+            value = entry.get(name)
+            return "-" if value is None else format(value, fmt)
+
+        print(f"{prefix + key:<28} {entry['episodes']:>4} {entry['success_rate']:>8.0%} "
+              f"{entry['recovered_rate']:>9.0%} {number('touchdown_speed_mean', '.2f'):>9} "
+              f"{number('final_distance_mean', '.2f'):>8} "
+              f"{number('touchdown_tilt_deg_mean', '.1f'):>8} "
+              f"{number('recovered_up_to_cT', '.2f'):>9}")
+
+
+def _load_summary(directory: Path) -> dict[str, dict]:
+    path = directory / "summary.json"
+    if path.exists():
+        try:
+            return json.loads(path.read_text())["results"]
+        except (json.JSONDecodeError, KeyError) as error:
+            raise AtmoError(f"{path}: not an atmo-bench summary") from error
+    if (directory / "results.csv").exists():
+        return summarize(read_csv(directory / "results.csv"))
+    raise AtmoError(f"{directory}: no summary.json or results.csv (run atmo-bench disturbance)")
+
+
+def _cmd_compare(args: argparse.Namespace) -> int:
+    combined: dict[str, dict] = {}
+    for name in args.directories:
+        directory = Path(name)
+        for key, entry in _load_summary(directory).items():
+            combined[f"{directory.name}:{key}"] = entry
+    _print_summary(combined)
+    figure = compare_figure(combined, Path(args.output))
+    print(f"wrote {figure}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``atmo-bench``."""
+    parser = argparse.ArgumentParser(prog="atmo-bench", description=__doc__,
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("disturbance", help="push grid (and actuator failure), heat maps")
+    run.add_argument("--controller", action="append",
+                     help="rl (or any label for --policy) or mpc; repeat to compare")
+    run.add_argument("--policy", help="policy bundle directory or file for the RL controller")
+    run.add_argument("--failure", action="store_true",
+                     help="partial actuator failure: thrust and moment x [0.8, 0.9, 0.85, 1.1]")
+    run.add_argument("--all-conditions", action="store_true",
+                     help="run both the nominal and the failure condition")
+    run.add_argument("--grid", default="8x8", help="ANGLESxMAGNITUDES (default 8x8)")
+    run.add_argument("--seeds", type=int, default=1, help="seeds per push (default 1)")
+    run.add_argument("--noise", action="store_true",
+                     help="observation noise of the training (RL); off in the paper")
+    run.add_argument("--backend", choices=("mujoco", "hil"), default="mujoco",
+                     help="mujoco (default) or hil: a subset through atmo-hil + atmo-deploy")
+    run.add_argument("--subset", type=int, default=4,
+                     help="with --backend hil: number of pushes flown (spread over the grid)")
+    run.add_argument("--vehicle", help="vehicle.yaml (default: ATMO defaults)")
+    run.add_argument("--workers", type=int, help="local processes for model-based controllers")
+    run.add_argument("--ray", metavar="ADDRESS",
+                     help="run model-based episodes on Ray (ADDRESS or 'local')")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("-o", "--output", required=True, help="output directory")
+    run.set_defaults(handler=_cmd_disturbance)
+    compare = sub.add_parser("compare", help="side-by-side table and figure of result dirs")
+    compare.add_argument("directories", nargs="+", help="result directories")
+    compare.add_argument("-o", "--output", default="bench-compare.png", help="figure (PNG)")
+    compare.set_defaults(handler=_cmd_compare)
+    return parser
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="atmo-bench", description="push and actuator-failure benchmark. Not implemented yet"
-    )
-    parser.parse_args(argv)
-    raise AtmoError("not implemented yet in this version")
+    args = build_parser().parse_args(argv)
+    return args.handler(args)
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of `atmo-bench`."""
+    """Entry point of ``atmo-bench``."""
     return run_cli("atmo-bench", _main, argv)
 
 

@@ -1,0 +1,100 @@
+"""Paper-style figures: interpolated heat maps with the measured pushes scattered on top.
+
+One column per controller, one row per metric (touchdown speed, final distance), and the same
+colour scale for every controller so panels compare at a glance.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+from scipy.interpolate import griddata
+
+from atmo_deploy.bench.results import ResultRow
+
+# Colour ranges of the released benchmark (m/s and m), extended to 0 so a perfect landing is
+# the darkest colour.
+METRICS = (
+    ("touchdown_speed", "touchdown speed (m/s)", (0.0, 2.5)),
+    ("final_distance", "final distance to goal (m)", (0.0, 2.0)),
+)
+NO_TOUCHDOWN_SPEED = 2.5  # drawn at the top of the scale: the robot never touched down
+
+
+def _cell_means(rows: list[ResultRow], metric: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    cells: dict[tuple[float, float], list[float]] = {}
+    for row in rows:
+        value = getattr(row, metric)
+        if metric == "touchdown_speed" and not np.isfinite(value):
+            value = NO_TOUCHDOWN_SPEED
+        cells.setdefault((row.magnitude_cT, row.angle_deg), []).append(value)
+    keys = sorted(cells)
+    magnitudes = np.array([k[0] for k in keys])
+    angles = np.array([k[1] for k in keys])
+    values = np.array([np.nanmean(cells[k]) for k in keys])
+    return magnitudes, angles, values
+
+
+def _panel(axis, rows: list[ResultRow], metric: str, limits: tuple[float, float]):
+    magnitudes, angles, values = _cell_means(rows, metric)
+    image = None
+    if np.unique(magnitudes).size > 1 and np.unique(angles).size > 1:
+        fine_m, fine_a = np.meshgrid(np.linspace(magnitudes.min(), magnitudes.max(), 120),
+                                     np.linspace(angles.min(), angles.max(), 120))
+        surface = griddata((magnitudes, angles), values, (fine_m, fine_a), method="linear")
+        image = axis.pcolormesh(fine_m, fine_a, surface, vmin=limits[0], vmax=limits[1],
+                                cmap="viridis", shading="auto")
+    scatter = axis.scatter(magnitudes, angles, c=values, vmin=limits[0], vmax=limits[1],
+                           cmap="viridis", edgecolors="white", linewidths=0.6, s=28)
+    axis.set_xlabel("push magnitude (c_T)")
+    axis.set_ylabel("push direction (deg, body xy)")
+    return image if image is not None else scatter
+
+
+def heatmap_figure(rows: list[ResultRow], condition: str, path: Path) -> Path:
+    """Write the heat-map figure of one condition (all controllers) to ``path`` (PNG)."""
+    selected = [r for r in rows if r.condition == condition]
+    controllers = sorted({r.controller for r in selected})
+    columns = max(len(controllers), 1)
+    figure, axes = plt.subplots(len(METRICS), columns, figsize=(4.6 * columns, 7.6),
+                                squeeze=False, constrained_layout=True)
+    for column, controller in enumerate(controllers):
+        group = [r for r in selected if r.controller == controller]
+        for row_index, (metric, label, limits) in enumerate(METRICS):
+            axis = axes[row_index][column]
+            mappable = _panel(axis, group, metric, limits)
+            axis.set_title(f"{controller.upper()}, {condition}: {label.split(' (')[0]}")
+            if column == columns - 1:
+                figure.colorbar(mappable, ax=axes[row_index].tolist(), label=label)
+    figure.suptitle(f"Push recovery, {condition} actuators (push at t = 0.5 s for 0.1 s)")
+    tmp = path.with_name(path.stem + ".tmp.png")
+    figure.savefig(tmp, dpi=110)
+    plt.close(figure)
+    tmp.replace(path)
+    return path
+
+
+def compare_figure(summaries: dict[str, dict], path: Path) -> Path:
+    """Bar chart of success and recovery rates for several result directories (PNG)."""
+    labels = list(summaries)
+    success = [summaries[k]["success_rate"] for k in labels]
+    recovered = [summaries[k]["recovered_rate"] for k in labels]
+    positions = np.arange(len(labels))
+    figure, axis = plt.subplots(figsize=(max(5.0, 1.3 * len(labels) + 2), 4.2),
+                                constrained_layout=True)
+    axis.bar(positions - 0.2, success, 0.4, label="success (wheels, <= 1 m/s, <= 0.4 m)")
+    axis.bar(positions + 0.2, recovered, 0.4, label="recovered (<= 1 m/s and <= 0.4 m)")
+    axis.set_xticks(positions, labels, rotation=20, ha="right")
+    axis.set_ylim(0, 1)
+    axis.set_ylabel("fraction of pushes")
+    axis.legend(loc="lower left", fontsize=8)
+    tmp = path.with_name(path.stem + ".tmp.png")
+    figure.savefig(tmp, dpi=110)
+    plt.close(figure)
+    tmp.replace(path)
+    return path

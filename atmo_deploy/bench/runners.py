@@ -1,0 +1,205 @@
+"""Run the push grid for one controller and condition.
+
+- ``rl`` (or a policy bundle): every push of the grid in one ``mujoco.batch`` batch through
+  :func:`atmo_deploy.train.evaluate.evaluate`.
+- ``mpc`` (or any other registered controller): one :func:`atmo_deploy.simulate.fly_episode`
+  per push, spread over a local process pool, or over Ray when ``--ray`` is given.
+
+Both paths use the paper's conditions: level start above the goal, T_m = 0.15 s, 20 ms
+observation delay, no observation noise (unless asked), a body-fixed push at t = 0.5 s for
+0.1 s.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from atmo_deploy.bench.grid import (
+    PUSH_DURATION_S,
+    PUSH_START_S,
+    PushGrid,
+    condition_efficiency,
+)
+from atmo_deploy.bench.results import ResultRow
+from atmo_deploy.errors import AtmoError
+from atmo_deploy.landing import LandingOutcome
+from atmo_deploy.vehicle import Vehicle
+
+
+@dataclass(frozen=True)
+class BenchConditions:
+    """The simulated conditions of a benchmark run.
+
+    Attributes:
+        start_height_m: start height of the base COM above the goal, level, at rest (m).
+        duration_s: episode length (s).
+        motor_time_constant_s: simulated motor time constant T_m (s).
+        observation_delay_s: age of the state handed to the controller (s).
+        observation_noise: add the training's uniform observation noise (RL only).
+    """
+
+    start_height_m: float = 2.0
+    duration_s: float = 5.0
+    motor_time_constant_s: float = 0.15
+    observation_delay_s: float = 0.02
+    observation_noise: bool = False
+
+
+def _rows(controller: str, condition: str, seed: int, grid: PushGrid,
+          outcome: LandingOutcome) -> list[ResultRow]:
+    angles, magnitudes = grid.pushes()
+    return [
+        ResultRow(
+            controller=controller, condition=condition, seed=seed,
+            angle_deg=float(angles[i]), magnitude_cT=float(magnitudes[i]),
+            touchdown_speed=float(outcome.touchdown_speed[i]),
+            final_distance=float(outcome.final_distance[i]),
+            touchdown_tilt_deg=float(math.degrees(outcome.touchdown_tilt_rad[i])),
+            success=bool(outcome.success[i]), terminated=bool(outcome.terminated[i]),
+        )
+        for i in range(grid.size)
+    ]
+
+
+def run_policy_grid(policy: str | Path, vehicle: Vehicle, grid: PushGrid, condition: str,
+                    seed: int, conditions: BenchConditions, name: str = "rl"
+                    ) -> list[ResultRow]:
+    """All pushes of ``grid`` for a policy bundle, in one batch; one row per push."""
+    from atmo_deploy.train.evaluate import EvalSpec, evaluate
+
+    n = grid.size
+    control_period = vehicle.simulation.control_period
+    spec = EvalSpec(
+        episodes=n, push=False, randomize=False, noise=conditions.observation_noise, seed=seed,
+        motor_time_constant=conditions.motor_time_constant_s,
+        delay_steps=round(conditions.observation_delay_s / control_period),
+        efficiency=condition_efficiency(condition),
+        push_force_flu=grid.forces_body(_thrust_coefficient(vehicle)),
+        push_start_s=np.full(n, PUSH_START_S), push_duration_s=np.full(n, PUSH_DURATION_S),
+        position_enu=np.tile([0.0, 0.0, conditions.start_height_m], (n, 1)),
+        quat_enu_flu=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), tilt_rad=np.zeros(n),
+    )
+    result = evaluate(str(policy), vehicle, spec)
+    return _rows(name, condition, seed, grid, result.outcome)
+
+
+def _thrust_coefficient(vehicle: Vehicle) -> float:
+    """c_T used as the push unit (N): the mean nominal rotor thrust at full command."""
+    return float(np.mean(vehicle.rotors.thrust_coefficient))
+
+
+ControllerFactory = Callable[[Vehicle], object]
+
+
+def controller_factory(name: str) -> ControllerFactory:
+    """The constructor of a model-based controller by name (``mpc``)."""
+    if name == "mpc":
+        from atmo_deploy.mpc import MPCController
+
+        return MPCController
+    raise AtmoError(f"unknown controller {name!r}; use rl (with --policy) or mpc")
+
+
+@dataclass(frozen=True)
+class _EpisodeTask:
+    controller: str
+    vehicle: Vehicle
+    force_flu: tuple[float, float, float]
+    condition: str
+    conditions: BenchConditions
+    seed: int
+
+
+_WORKER_CONTROLLERS: dict[str, object] = {}
+
+
+def _fly(task: _EpisodeTask) -> LandingOutcome:
+    from atmo_deploy.simulate import InitialState, Push, fly_episode
+
+    controller = _WORKER_CONTROLLERS.get(task.controller)
+    if controller is None:
+        controller = controller_factory(task.controller)(task.vehicle)
+        _WORKER_CONTROLLERS[task.controller] = controller
+    result = fly_episode(
+        controller, task.vehicle,
+        initial_state=InitialState(position_enu=(0.0, 0.0, task.conditions.start_height_m)),
+        duration_s=task.conditions.duration_s,
+        observation_delay_s=task.conditions.observation_delay_s,
+        push=Push(force_flu=task.force_flu, start_s=PUSH_START_S, duration_s=PUSH_DURATION_S),
+        rotor_efficiency=condition_efficiency(task.condition),
+        motor_time_constant=task.conditions.motor_time_constant_s,
+        seed=task.seed,
+    )
+    return result.outcome
+
+
+def _concatenate(outcomes: list[LandingOutcome]) -> LandingOutcome:
+    names = LandingOutcome.__dataclass_fields__
+    return LandingOutcome(**{k: np.concatenate([getattr(o, k) for o in outcomes])
+                             for k in names})
+
+
+def _map_local(tasks: list[_EpisodeTask], workers: int,
+               progress: Callable[[int], None]) -> list[LandingOutcome]:
+    if workers <= 1:
+        outcomes = []
+        for task in tasks:
+            outcomes.append(_fly(task))
+            progress(1)
+        return outcomes
+    with ProcessPoolExecutor(max_workers=workers) as pool:
+        outcomes = []
+        for outcome in pool.map(_fly, tasks, chunksize=max(1, len(tasks) // (4 * workers))):
+            outcomes.append(outcome)
+            progress(1)
+        return outcomes
+
+
+def _map_ray(tasks: list[_EpisodeTask], address: str,
+             progress: Callable[[int], None]) -> list[LandingOutcome]:
+    try:
+        import ray
+    except ImportError as error:
+        raise AtmoError("--ray needs Ray installed (pip install 'ray[default]'); "
+                        "without --ray the benchmark runs on a local process pool") from error
+    if not ray.is_initialized():
+        ray.init(address=None if address == "local" else address, ignore_reinit_error=True)
+    remote = ray.remote(_fly)
+    pending = [remote.remote(task) for task in tasks]
+    outcomes = []
+    for ref in pending:
+        outcomes.append(ray.get(ref))
+        progress(1)
+    return outcomes
+
+
+def run_controller_grid(name: str, vehicle: Vehicle, grid: PushGrid, condition: str, seed: int,
+                        conditions: BenchConditions, workers: int | None = None,
+                        ray_address: str | None = None,
+                        progress: Callable[[int], None] = lambda _: None) -> list[ResultRow]:
+    """All pushes of ``grid`` for a model-based controller; one episode per push."""
+    controller_factory(name)  # fail early on an unknown name
+    forces = grid.forces_body(_thrust_coefficient(vehicle))
+    tasks = [_EpisodeTask(name, vehicle, tuple(float(v) for v in force), condition, conditions,
+                          seed) for force in forces]
+    if ray_address is not None:
+        outcomes = _map_ray(tasks, ray_address, progress)
+    else:
+        outcomes = _map_local(tasks, workers or min(2, os.cpu_count() or 1), progress)
+    return _rows(name, condition, seed, grid, _concatenate(outcomes))
+
+
+def iter_runs(controllers: list[str], conditions: list[str], seeds: int
+              ) -> Iterator[tuple[str, str, int]]:
+    """Every (controller, condition, seed) combination in a stable order."""
+    for controller in controllers:
+        for condition in conditions:
+            for seed in range(seeds):
+                yield controller, condition, seed
