@@ -34,18 +34,18 @@ from atmo_deploy.vehicle import (
 class ControllerGains:
     """Gains (SI). ``*_pole`` place the triple real pole of the lag-compensated loops (1/s)."""
 
-    xy_position_p: float = 0.8
+    xy_position_p: float = 1.0
     """1/s, position error -> velocity setpoint."""
-    xy_velocity_p: float = 1.6
+    xy_velocity_p: float = 3.0
     """1/s, velocity error -> acceleration."""
-    xy_velocity_i: float = 0.3
+    xy_velocity_i: float = 0.5
     """1/s^2."""
     z_pole: float = 3.5
-    z_integral: float = 0.8
+    z_integral: float = 4.0
     """1/s^3, on the height error."""
     attitude_pole: float = 9.0
     yaw_pole: float = 4.0
-    attitude_integral: float = 2.0
+    attitude_integral: float = 6.0
     """1/s, on the rate error (relative to the rate gain)."""
     max_tilt_rad: float = math.radians(20.0)
     max_acceleration_z: float = 4.0
