@@ -372,10 +372,14 @@ class FlightSequence:
         mode = self.config.failsafe_mode
         self._event("failsafe", cause)
         self.say(f"FAILSAFE: {cause} -> commanding {mode.name}, actuator stream stopped")
-        self._command(lambda: self.link.set_mode(mode), MAV.MAV_CMD_DO_SET_MODE,
-                      f"switch to {mode.name}", required=False)
+        self.link.set_mode(mode)
+        self._phase("failsafe", f"commanded {mode.name}")
         if mode is FlightMode.LAND or self.signals.count > 0:
             self._wait_landed(mode)
+        else:
+            self._command(lambda: self.link.set_mode(mode), MAV.MAV_CMD_DO_SET_MODE,
+                          f"switch to {mode.name}", required=False)
+            self._phase("hold", "the vehicle holds; land it with the RC")
         if self.telemetry.status.armed and self.telemetry.status.landed is LandedState.ON_GROUND:
             try:
                 self._disarm()

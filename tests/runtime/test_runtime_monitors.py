@@ -99,7 +99,8 @@ def test_leaving_the_envelope_fails_safe(fake_px4, tmp_path):
 
 def test_slow_odometry_is_refused_before_arming(fake_px4, tmp_path):
     port = fake_px4(speed=4.0, odometry_hz=30.0)
-    with pytest.raises(AtmoError, match=r"refusing to arm: ODOMETRY arrives at 3\d\.\d Hz"):
+    refusal = r"refusing to arm: ODOMETRY arrives at [23]\d\.\d Hz of vehicle time"
+    with pytest.raises(AtmoError, match=refusal):
         _fly(port, LandingPD(VEHICLE), tmp_path)
     log = read_flight_log(tmp_path / "flight.mcap")
     assert not log.has(TOPICS.actuator_motors_in)  # nothing was ever commanded

@@ -1,0 +1,151 @@
+"""End to end: `atmo-deploy fly --sim` flies the shipped policy against `atmo-hil serve`.
+
+Three processes talk over UDP on loopback: this test, `atmo-deploy fly` (the runtime) and the
+emulator it starts. The emulator runs faster than real time (`--speed`); every threshold is in
+vehicle time. The emulator's own ground-truth log (`--hil-log`) is the independent witness of
+what reached the vehicle and when.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+from runtime_helpers import POLICY_DIR
+
+from atmo_deploy.flightlog import TOPICS, read_flight_log
+
+POLICY = POLICY_DIR / "policy.onnx"
+SPEED = 4.0
+#: The hand-over happens about 7.2 s after the emulator starts (estimate ready, 1 s of
+#: telemetry, arm, 4 s take-off to 1.25 m, 1.2 s of stream); the policy lands about 3 s later.
+CUT_START_S, CUT_END_S = 8.0, 11.0
+
+pytestmark = pytest.mark.skipif(not POLICY.is_file(),
+                                reason=f"no shipped policy at {POLICY} (atmo-train issue)")
+
+
+def _command(tmp_path: Path, *extra: str, speed: float = SPEED) -> list[str]:
+    return [sys.executable, "-m", "atmo_deploy.runtime.cli", "fly", "--sim", "--speed",
+            f"{speed:g}", "--policy", str(POLICY), "--log", str(tmp_path / "flight.mcap"),
+            "--report", str(tmp_path / "report.json"), *extra]
+
+
+def _fly(tmp_path: Path, *extra: str, timeout_s: float = 120.0) -> tuple[int, dict, str]:
+    result = subprocess.run(_command(tmp_path, *extra), capture_output=True, text=True,
+                            timeout=timeout_s, env=dict(os.environ, MAVLINK20="1"))
+    report_path = tmp_path / "report.json"
+    assert report_path.is_file(), result.stdout + result.stderr
+    return result.returncode, json.loads(report_path.read_text()), result.stdout
+
+
+def _scenario(tmp_path: Path, **content: object) -> str:
+    path = tmp_path / "scenario.yaml"
+    path.write_text(yaml.safe_dump(content))
+    return str(path)
+
+
+def _assert_landed(report: dict, stdout: str) -> None:
+    assert report["success"], stdout
+    assert report["failsafe"] is None
+    assert report["touchdown_tilt_deg"] >= 60.0
+    assert report["touchdown_speed"] <= 1.0
+    assert report["distance_to_goal"] <= 0.4
+    assert report["landed_by"] == "controller"
+
+
+def test_nominal_landing_of_the_shipped_policy(tmp_path):
+    code, report, stdout = _fly(tmp_path)
+    assert code == 0, stdout
+    _assert_landed(report, stdout)
+    # the loop ran at the policy's 50 Hz of vehicle time
+    assert report["ticks"] == pytest.approx(report["offboard_s"] / 0.02, rel=0.1)
+    assert report["tick_ms_p50"] is not None and report["inference_us_p50"] > 0.0
+    log = read_flight_log(tmp_path / "flight.mcap")
+    for topic in (TOPICS.vehicle_odometry, TOPICS.actuator_motors_in, TOPICS.actuator_motors_out,
+                  TOPICS.esc_status, TOPICS.tilt_angle, TOPICS.tilt_command, TOPICS.policy,
+                  TOPICS.loop_timing, TOPICS.events):
+        assert log.has(topic), topic
+    observations = log.arrays(TOPICS.policy, "observation")
+    assert observations.shape == (report["ticks"], 69)
+    # what the policy saw is what the log's odometry says, in ENU: goal - position, z = -(-z)
+    odometry_z = log.arrays(TOPICS.vehicle_odometry, "position")[:, 2]
+    assert -observations[0, 2] == pytest.approx(-odometry_z[odometry_z < -1.0][-1], abs=0.05)
+
+
+def test_lands_with_10_percent_loss_and_10_ms_latency_both_ways(tmp_path):
+    faults = {"loss": 0.1, "latency": 0.01}
+    code, report, stdout = _fly(tmp_path, "--scenario",
+                                _scenario(tmp_path, telemetry=faults, commands=faults))
+    assert code == 0, stdout
+    _assert_landed(report, stdout)
+    assert report["state_age_ms_p50"] >= 10.0  # the extra latency is visible in the state age
+
+
+def test_telemetry_cut_fails_safe_within_150_ms_and_the_vehicle_lands_itself(tmp_path):
+    truth = tmp_path / "truth.mcap"
+    code, report, stdout = _fly(tmp_path, "--hil-log", str(truth), "--scenario", _scenario(
+        tmp_path, telemetry_dropouts=[[CUT_START_S, CUT_END_S]]))
+    assert code == 1, stdout
+    assert report["offboard_start_s"] < CUT_START_S, "the cut must fall in offboard"
+    assert report["failsafe"].startswith("stale estimate"), stdout
+    assert report["failsafe_latency_ms"] <= 150.0
+    assert report["landed_by"] == "failsafe"
+    log = read_flight_log(truth)
+    events = log.messages(TOPICS.events)
+    land = [m["timestamp"] * 1e-6 for _, m in events
+            if m["kind"] == "mode" and "AUTO.LAND" in m["detail"]]
+    assert land, events
+    # the vehicle itself saw the Land command within 150 ms of vehicle time of the cut
+    assert CUT_START_S < land[0] <= CUT_START_S + 0.150
+    received = log.arrays(TOPICS.actuator_motors_in, "timestamp") * 1e-6
+    assert np.all(received <= land[0])  # no policy command reached it after the failsafe
+    truth_z = log.arrays(TOPICS.truth_vehicle_odometry, "position")[:, 2]
+    assert truth_z[-1] > -0.3  # on the ground at the end (NED z of the base)
+    assert any(m["kind"] == "landed" for _, m in events)
+
+
+def test_sigint_in_offboard_fails_safe_then_disarms_once_landed(tmp_path):
+    process = subprocess.Popen(_command(tmp_path, speed=2.0), stdout=subprocess.PIPE,
+                               stderr=subprocess.STDOUT, text=True,
+                               env=dict(os.environ, MAVLINK20="1"))
+    lines = []
+    try:
+        for line in process.stdout:
+            lines.append(line)
+            if "offboard:" in line:
+                process.send_signal(signal.SIGINT)
+                break
+        rest, _ = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    stdout = "".join(lines) + rest
+    assert process.returncode == 1, stdout
+    report = json.loads((tmp_path / "report.json").read_text())
+    assert report["failsafe"] == "SIGINT received"
+    assert report["landed_by"] == "failsafe"
+    assert "disarmed: motors off" in stdout
+    log = read_flight_log(tmp_path / "flight.mcap")
+    kinds = [m["kind"] for _, m in log.messages(TOPICS.events)]
+    assert "failsafe" in kinds
+
+
+def test_dry_run_runs_the_policy_on_live_telemetry_without_arming(tmp_path):
+    truth = tmp_path / "truth.mcap"
+    code, report, stdout = _fly(tmp_path, "--dry-run", "--hil-log", str(truth))
+    assert code == 0, stdout
+    assert report["dry_run"] and report["failsafe"] is None
+    assert report["ticks"] >= 0.9 * 3.0 / 0.02  # 3 s of vehicle time at 50 Hz
+    assert report["inference_us_p50"] > 0.0
+    log = read_flight_log(truth)
+    assert not any(m["kind"] == "armed" for _, m in log.messages(TOPICS.events))
+    assert not log.has(TOPICS.actuator_motors_in)
