@@ -66,6 +66,7 @@ _CAPABILITIES = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
 FLIGHT_SW_VERSION = 0x010F00FF
 
 MSG_ESC_STATUS = 291
+MAVLINK2_MAGIC = bytes([mavlink2.PROTOCOL_MARKER_V2])
 
 
 class EscStatusMessage(mavlink2.MAVLink_message):
@@ -228,6 +229,13 @@ class MavlinkServer:
                 self._handle_packet(emulator, data, address)
 
     def _handle_packet(self, emulator: Emulator, data: bytes, address: tuple[str, int]) -> None:
+        if data[:1] != MAVLINK2_MAGIC:  # MAVLink 2 only: a datagram starts with a frame
+            self.stats["bad"] += 1
+            return
+        # each datagram stands alone: a truncated frame must not swallow the next datagram
+        self._mav.buf = bytearray()
+        self._mav.buf_index = 0
+        self._mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
         try:
             messages = self._mav.parse_buffer(data) or []
         except Exception:  # pymavlink raises bare MAVError/struct errors on corrupt frames
@@ -235,7 +243,7 @@ class MavlinkServer:
             return
         valid = False
         for message in messages:
-            if message.get_type() == "BAD_DATA" or message.get_header().mlen is None:
+            if message.get_type() == "BAD_DATA" or message.get_msgbuf()[:1] != MAVLINK2_MAGIC:
                 self.stats["bad"] += 1
                 continue
             valid = True

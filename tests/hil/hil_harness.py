@@ -40,8 +40,15 @@ class HilProcess:
     port: int
 
     def output(self) -> str:
-        """Everything the process printed (after it has exited)."""
+        """Everything the process printed after its first line (read once it has exited)."""
         return self.process.stdout.read() if self.process.stdout else ""
+
+    def listen_address(self) -> tuple[str, int]:
+        """The UDP address the emulator listens on, from its start-up line."""
+        line = self.process.stdout.readline()
+        address = line.split("listening on udp ")[1].split(",")[0]
+        host, port = address.rsplit(":", 1)
+        return host, int(port)
 
 
 @contextmanager
