@@ -48,6 +48,9 @@ class MPCConfig:
             runtime's 50 Hz tick).
         max_hold_ticks: after a failed RTI step, ticks during which the last feasible plan is
             followed before the failsafe command.
+        motor_lag: predict the motors' first-order lag (vehicle T_m) with four more states,
+            estimated from the controller's own commands; False = instantaneous motors, as
+            the paper's MPC.
     """
 
     solver: SolverOptions = field(default_factory=SolverOptions)
@@ -55,6 +58,7 @@ class MPCConfig:
     reference: ReferenceConfig = field(default_factory=ReferenceConfig)
     control_period_s: float = 0.02
     max_hold_ticks: int = 10
+    motor_lag: bool = False
 
 
 def mpc_state(state: VehicleState) -> np.ndarray:
@@ -78,7 +82,7 @@ class MPCController:
             wall time it leaves out time during which other processes held the core.
         last_status: ``"ok"``, ``"hold"`` (following the last feasible plan), ``"failsafe"`` or
             ``"grounded"``.
-        last_plan: states (N + 1, 12) of the last feasible plan (NED/FRD, rel. goal).
+        last_plan: states (N + 1, nx) of the last feasible plan (NED/FRD, rel. goal).
         last_inputs: inputs (N, 4) of the last feasible plan (normalised, PX4 order).
     """
 
@@ -90,7 +94,8 @@ class MPCController:
         self.control_period = self.config.control_period_s
         options = self.config.solver
         self.model = PredictionModel(vehicle, options.interval_s, options.integrator_steps,
-                                     options.compile_linearisation)
+                                     options.compile_linearisation, self.config.motor_lag)
+        self._motor_filter = 1.0 - np.exp(-self.control_period / vehicle.rotors.time_constant)
         self._solver = RTISolver(self.model, options)
         self._reference = DescentReference(self.config.reference)
         self.reset()
@@ -103,6 +108,7 @@ class MPCController:
         self._grounded = False
         self._last_height_m = 0.0
         self._last_tilt_rad = 0.0
+        self._motor_estimate = np.zeros(NU)
         self.last_solve_ms = 0.0
         self.last_solve_cpu_ms = 0.0
         self.last_status = "ok"
@@ -116,6 +122,7 @@ class MPCController:
             command = self._act(state)
         except (ValueError, FloatingPointError, RuntimeError, np.linalg.LinAlgError):
             command = self._fallback(state)
+        self._motor_estimate += self._motor_filter * (command.motors - self._motor_estimate)
         self.last_solve_ms = (time.perf_counter() - started) * 1e3
         self.last_solve_cpu_ms = (time.thread_time() - started_cpu) * 1e3
         return command
@@ -140,6 +147,8 @@ class MPCController:
         self._last_time_s = state.time_s
         # Keep yaw continuous with the warm start (Euler yaw wraps at +-pi).
         x[3] = self._solver.states[0, 3] + np.angle(np.exp(1j * (x[3] - self._solver.states[0, 3])))
+        if self.config.motor_lag:
+            x = np.concatenate([x, self._motor_estimate])
         result = self._solver.step(x, *self._stage_problem(state.time_s, height, tilt))
         if not result.success:
             return self._fallback(state)
@@ -151,8 +160,9 @@ class MPCController:
     def _engage(self, time_s: float, x: np.ndarray, tilt: float) -> None:
         self._engaged = True
         self._reference.start(time_s, -x[2], x[3])
-        hover = min(self.model.hover_command(tilt), 1.0)
-        self._solver.initialise(x, np.full(NU, hover))
+        hover = np.full(NU, min(self.model.hover_command(tilt), 1.0))
+        self._motor_estimate = hover.copy()  # handed over in hover
+        self._solver.initialise(np.concatenate([x, hover])[:self.model.nx], hover)
 
     def _stage_problem(self, time_s: float, height: float, tilt: float
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -168,7 +178,9 @@ class MPCController:
         q, r = stage_weights(cfg.cost, alpha)
         q[-1] *= cfg.cost.terminal_scale
         reference = self._reference.states(time_s, tilts, options.interval_s)
-        return reference, q, r[:-1], tilts
+        extra = self.model.nx - q.shape[1]  # motor states: not weighted
+        return (np.pad(reference, ((0, 0), (0, extra))), np.pad(q, ((0, 0), (0, extra))),
+                r[:-1], tilts)
 
     def _command(self, motors: np.ndarray, tilt: float, height: float) -> Command:
         rate = tilt_rate_command(self.config.reference, tilt, height,

@@ -13,7 +13,9 @@ and the motion-capture pose describe)::
 
 The tilt angle ``tilt`` (rad) is a parameter, as in the paper: for a fixed tilt the robot is one
 rigid body with a tilt-dependent centre of mass, inertia and rotor geometry; the arms' motion
-(``d tilt / dt``) is not modelled. Motors are instantaneous (thrust = c_T u), as in the paper.
+(``d tilt / dt``) is not modelled. Motors are instantaneous (thrust = c_T u), as in the paper,
+unless ``motor_lag`` adds their first-order lag as four more states (a departure, off by
+default).
 The equations are Newton-Euler about the composite centre of mass C, written for the motion of
 B (equivalent to the paper's M(x, tilt)^-1 (S^T u - b - g) form)::
 
@@ -141,8 +143,13 @@ class PredictionModel:
             (CasADi ``shell`` compiler, -O2): about 1 s once, then about 7 times faster than
             CasADi's virtual machine. When no compiler works it warns and keeps the virtual
             machine; :attr:`compiled` says which.
+        motor_lag: predict the motors' first-order lag (the vehicle's T_m): the state grows by
+            the four filtered commands (``x[12:16]``, normalised) with
+            ``d/dt x[12:16] = (u - x[12:16]) / T_m`` and thrust ``c_T x[12:16]``. False (the
+            paper): thrust ``c_T u`` at once.
 
     Attributes:
+        nx: state size, 12 or 16 with ``motor_lag``.
         dynamics: ``f(x, u, tilt) -> x_dot``.
         wrench: ``S(tilt) -> 6x4``: per motor (column) the body force (N, FRD) and the moment
             about B (N m, FRD) at unit command; with zero attitude its transpose is the paper's
@@ -155,11 +162,12 @@ class PredictionModel:
     """
 
     def __init__(self, vehicle: Vehicle, interval_s: float, integrator_steps: int = 1,
-                 compile_linearisation: bool = False) -> None:
+                 compile_linearisation: bool = False, motor_lag: bool = False) -> None:
         self.vehicle = vehicle
         self.interval_s = interval_s
         self.gravity = vehicle.simulation.gravity
-        x = ca.SX.sym("x", NX)
+        self.nx = NX + NU if motor_lag else NX
+        x = ca.SX.sym("x", self.nx)
         u = ca.SX.sym("u", NU)
         tilt = ca.SX.sym("tilt")
         shape = body_geometry(vehicle, tilt)
@@ -171,9 +179,12 @@ class PredictionModel:
             wrench_columns.append(ca.vertcat(axis, moment) * shape.thrust_coefficients[i])
         wrench = ca.horzcat(*wrench_columns)
         self.wrench = ca.Function("wrench", [tilt], [wrench])
-        force, moment_b = wrench[:3, :] @ u, wrench[3:, :] @ u
-        self.dynamics = ca.Function("atmo_dynamics", [x, u, tilt],
-                                    [self._derivative(x, force, moment_b, shape)],
+        thrust_command = x[NX:] if motor_lag else u
+        force, moment_b = wrench[:3, :] @ thrust_command, wrench[3:, :] @ thrust_command
+        x_dot = self._derivative(x, force, moment_b, shape)
+        if motor_lag:
+            x_dot = ca.vertcat(x_dot, (u - x[NX:]) / vehicle.rotors.time_constant)
+        self.dynamics = ca.Function("atmo_dynamics", [x, u, tilt], [x_dot],
                                     ["x", "u", "tilt"], ["x_dot"])
         self.step = self._integrator(interval_s, integrator_steps)
         x_next = self.step(x, u, tilt)
@@ -191,8 +202,9 @@ class PredictionModel:
         if not self.compiled:
             self.linearised = ca.Function("atmo_linearised", [x, u, tilt], outputs,
                                           ["x", "u", "tilt"], ["x_next", "A", "B"])
-        self._clearance = ca.Function("wheel_clearance", [x, tilt],
-                                      [self._wheel_clearance(x, shape, vehicle)])
+        rigid = ca.SX.sym("x", NX)
+        self._clearance = ca.Function("wheel_clearance", [rigid, tilt],
+                                      [self._wheel_clearance(rigid, shape, vehicle)])
         vertical = -ca.sum2(wrench[2, :])  # upward force at unit command on all motors (N)
         self._hover = ca.Function("hover", [tilt], [self.mass * self.gravity / vertical])
 
@@ -225,7 +237,7 @@ class PredictionModel:
         return -ca.mmax(ca.vertcat(*lowest))
 
     def _integrator(self, interval_s: float, steps: int) -> ca.Function:
-        x = ca.SX.sym("x", NX)
+        x = ca.SX.sym("x", self.nx)
         u = ca.SX.sym("u", NU)
         tilt = ca.SX.sym("tilt")
         h = interval_s / steps
@@ -242,9 +254,10 @@ class PredictionModel:
         """Height (m) of the lowest wheel point above the goal's ground plane (z = 0 NED).
 
         The wheels are cylinders (the vehicle's wheel radius and half width) centred on the
-        rotors, coaxial with them; ``state`` is the MPC state (12,), with z relative to the goal.
+        rotors, coaxial with them; ``state`` is the MPC state (its first 12 entries), with z
+        relative to the goal.
         """
-        return float(self._clearance(state, tilt_rad))
+        return float(self._clearance(state[:NX], tilt_rad))
 
     def hover_command(self, tilt_rad: float) -> float:
         """Equal command on all motors whose vertical thrust equals the weight (may exceed 1)."""

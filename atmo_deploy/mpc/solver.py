@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from atmo_deploy.mpc.model import NU, NX, PredictionModel
+from atmo_deploy.mpc.model import NU, PredictionModel
 
 
 @dataclass(frozen=True)
@@ -62,7 +62,7 @@ class RTIResult:
         success: the QP solver converged and the new plan is finite.
         status: the QP solver's return status (text).
         inputs: planned inputs (N, 4), normalised.
-        states: planned states (N + 1, 12).
+        states: planned states (N + 1, nx).
         qp_ms: wall time of the QP solve (ms).
     """
 
@@ -87,11 +87,11 @@ class RTISolver:
         self._qp = ca.conic("mpc_qp", options.qp_solver,
                             {"h": ca.Sparsity.dense(n * NU, n * NU), "a": ca.Sparsity(0, n * NU)},
                             {"error_on_fail": False})
-        self.states = np.zeros((n + 1, NX))
+        self.states = np.zeros((n + 1, model.nx))
         self.inputs = np.zeros((n, NU))
 
     def initialise(self, state: np.ndarray, command: np.ndarray) -> None:
-        """Warm start at rest: every node at ``state`` (12,), every input ``command`` (4,)."""
+        """Warm start at rest: every node at ``state`` (nx,), every input ``command`` (4,)."""
         self.states = np.tile(state, (self.options.nodes + 1, 1))
         self.inputs = np.tile(command, (self.options.nodes, 1))
 
@@ -110,12 +110,12 @@ class RTISolver:
 
     def step(self, state: np.ndarray, reference: np.ndarray, q: np.ndarray, r: np.ndarray,
              tilts: np.ndarray) -> RTIResult:
-        """One RTI step from the measured ``state`` (12,).
+        """One RTI step from the measured ``state`` (nx,).
 
         Args:
-            state: current state x_0 (12,).
-            reference: state references r_k (N + 1, 12).
-            q: state weights per node (N + 1, 12) (the last row is the terminal weight).
+            state: current state x_0 (nx,), nx = ``model.nx``.
+            reference: state references r_k (N + 1, nx).
+            q: state weights per node (N + 1, nx) (the last row is the terminal weight).
             r: input weights per stage (N, 4).
             tilts: tilt parameter per node (N + 1,) (rad).
 
@@ -128,23 +128,23 @@ class RTISolver:
 
     def _step(self, state: np.ndarray, reference: np.ndarray, q: np.ndarray, r: np.ndarray,
               tilts: np.ndarray) -> RTIResult:
-        n = self.options.nodes
+        n, nx = self.options.nodes, self.model.nx
         x_bar, u_bar = self.states, self.inputs
         x_next, a_all, b_all = self._linearised(x_bar[:n].T, u_bar.T, tilts[:n].reshape(1, n))
         x_next = np.asarray(x_next).T
-        a_all = np.asarray(a_all).reshape(NX, n, NX).transpose(1, 0, 2)
-        b_all = np.asarray(b_all).reshape(NX, n, NU).transpose(1, 0, 2)
+        a_all = np.asarray(a_all).reshape(nx, n, nx).transpose(1, 0, 2)
+        b_all = np.asarray(b_all).reshape(nx, n, NU).transpose(1, 0, 2)
         gaps = x_next - x_bar[1:]
         # Delta x_k = M_k w + m_k, w = stacked input steps (N * 4).
-        sens = np.zeros((n + 1, NX, n * NU))
-        offset = np.zeros((n + 1, NX))
+        sens = np.zeros((n + 1, nx, n * NU))
+        offset = np.zeros((n + 1, nx))
         offset[0] = state - x_bar[0]
         for k in range(n):  # block lower triangular: x_{k+1} depends on u_0..u_k only
             column = k * NU
             sens[k + 1, :, :column] = a_all[k] @ sens[k, :, :column]
             sens[k + 1, :, column:column + NU] = b_all[k]
             offset[k + 1] = a_all[k] @ offset[k] + gaps[k]
-        m_all = sens.reshape((n + 1) * NX, n * NU)
+        m_all = sens.reshape((n + 1) * nx, n * NU)
         q_all = q.reshape(-1)
         error = (x_bar + offset - reference).reshape(-1)
         r_all = r.reshape(-1)
@@ -157,7 +157,7 @@ class RTISolver:
         stats = self._qp.stats()
         step = np.asarray(solution["x"]).ravel()
         inputs = np.clip(u_bar + step.reshape(n, NU), 0.0, 1.0)
-        states = x_bar + offset + (m_all @ step).reshape(n + 1, NX)
+        states = x_bar + offset + (m_all @ step).reshape(n + 1, nx)
         success = bool(stats.get("success", False)) and bool(
             np.all(np.isfinite(inputs)) and np.all(np.isfinite(states)))
         if success:

@@ -9,7 +9,7 @@ import pytest
 
 from atmo_deploy.control import Command, VehicleState
 from atmo_deploy.frames import euler_zyx_to_quat
-from atmo_deploy.mpc import MPCController, mpc_state
+from atmo_deploy.mpc import MPCConfig, MPCController, mpc_state
 from atmo_deploy.simulate import fly_episode
 from atmo_deploy.vehicle import load_vehicle
 
@@ -59,6 +59,16 @@ def test_nominal_landing_from_1_25_m(nominal):
     # Motors cut on the ground, arms on to the drive configuration.
     assert np.all(result.motors[-10:] == 0.0)
     assert result.tilt_rad[-1] > np.radians(80.0)
+
+
+def test_nominal_landing_with_the_motor_lag_model(vehicle):
+    controller = MPCController(vehicle, MPCConfig(motor_lag=True))
+    assert controller.model.nx == 16
+    outcome = fly_episode(controller, vehicle, duration_s=4.0).outcome
+    assert outcome.touched_down[0] and not outcome.belly_landing[0]
+    assert outcome.touchdown_distance[0] < 0.4
+    assert np.degrees(outcome.touchdown_tilt_rad[0]) >= 55.0
+    assert outcome.touchdown_speed[0] <= 1.2
 
 
 def test_nominal_flight_commands_are_valid(nominal):

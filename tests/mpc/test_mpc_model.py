@@ -93,10 +93,12 @@ def test_composite_body_matches_reference_and_mujoco(vehicle, fine_model, tilt_d
 
 
 def _fly_both(vehicle, prediction: PredictionModel, tilt_rad: float) -> np.ndarray:
-    """Absolute errors (100, 12) between MuJoCo and the model over 0.5 s, same inputs.
+    """Absolute errors (100, nx) between MuJoCo and the model over 0.5 s, same inputs.
 
-    MuJoCo's motor filters are set to the command before every step, so its thrust is c_T u
-    as in the model (which assumes instantaneous motors); the tilt servo holds the tilt.
+    Without ``prediction``'s motor lag, MuJoCo's motor filters are set to the command before
+    every step, so its thrust is c_T u as in the model (which then assumes instantaneous
+    motors); with it, both start from the same filter state and MuJoCo's filter runs. The tilt
+    servo holds the tilt.
     """
     model = load_model(vehicle, spawn_height=5.0)
     index = ModelIndex.of(model)
@@ -107,11 +109,16 @@ def _fly_both(vehicle, prediction: PredictionModel, tilt_rad: float) -> np.ndarr
     set_base_pose(data, index, ned_to_enu(x[:3]), quat)
     data.qvel[index.root_qvel] = np.concatenate([ned_to_enu(x[6:9]), frd_to_flu(x[9:12])])
     trim = static_hover_trim(model, min(tilt_rad, 0.9))
+    lag = prediction.nx > 12
+    if lag:
+        set_motor_state(data, index, trim)
+        x = np.concatenate([x, trim])
     errors = []
     for k in range(100):
         t = k * model.opt.timestep
         u = np.clip(trim + 0.15 * np.sin(2 * np.pi * t * np.array([1.0, 1.5, 2.0, 2.5])), 0, 1)
-        set_motor_state(data, index, u)
+        if not lag:
+            set_motor_state(data, index, u)
         data.ctrl[list(index.motor_actuators)] = u
         data.ctrl[index.tilt_actuator] = 0.0
         mujoco.mj_step(model, data)
@@ -120,6 +127,8 @@ def _fly_both(vehicle, prediction: PredictionModel, tilt_rad: float) -> np.ndarr
         measured = mpc_state(VehicleState(
             time_s=data.time, position_enu=qpos[:3], quat_enu_flu=qpos[3:], velocity_enu=qvel[:3],
             rates_flu=qvel[3:], tilt_rad=tilt_rad))
+        if lag:
+            measured = np.concatenate([measured, data.act[list(index.motor_act)]])
         errors.append(np.abs(measured - x))
     return np.array(errors)
 
@@ -134,6 +143,16 @@ def _within_tolerance(errors: np.ndarray) -> bool:
 def test_prediction_matches_mujoco_in_flight(vehicle, fine_model, tilt_deg):
     errors = _fly_both(vehicle, fine_model, np.radians(tilt_deg))
     assert _within_tolerance(errors), errors.max(axis=0)
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 60.0])
+def test_prediction_with_motor_lag_matches_mujoco(vehicle, tilt_deg):
+    """The optional lag model (``motor_lag``) against MuJoCo's filterexact motors, T_m 0.15 s."""
+    lagged = PredictionModel(vehicle, interval_s=vehicle.simulation.timestep, motor_lag=True)
+    errors = _fly_both(vehicle, lagged, np.radians(tilt_deg))
+    assert _within_tolerance(errors), errors.max(axis=0)
+    # MuJoCo's exact filter and RK4 on the same lag under a held command (measured 8e-10).
+    assert errors[:, 12:].max() < 1e-6
 
 
 def test_comparison_detects_a_wrong_model(vehicle):

@@ -31,7 +31,7 @@ def _problem(alpha: float, target_height: float):
 
 def _ipopt(model, x0, reference, q, r, tilts) -> np.ndarray:
     opti = ca.Opti()
-    x = opti.variable(12, N + 1)
+    x = opti.variable(model.nx, N + 1)
     u = opti.variable(4, N)
     cost = 0
     for k in range(N + 1):
@@ -63,6 +63,20 @@ def test_rti_iterations_converge_to_the_nlp_optimum(model, alpha, target_height,
     np.testing.assert_allclose(result.inputs, expected, atol=1e-4)
     saturated = {1: expected > 1 - 1e-6, -1: expected < 1e-6, 0: np.zeros(1, dtype=bool)}
     assert np.any(saturated[active]) == (active != 0)
+
+
+def test_rti_with_motor_lag_states_converges_to_the_nlp_optimum():
+    lagged = PredictionModel(load_vehicle(None), OPTIONS.interval_s, motor_lag=True)
+    x0, reference, q, r, tilts = _problem(1.0, 2.5)
+    x0 = np.concatenate([x0, np.full(4, 0.4)])  # motors still spinning up
+    reference, q = (np.pad(a, ((0, 0), (0, 4))) for a in (reference, q))
+    expected = _ipopt(lagged, x0, reference, q, r, tilts)
+    solver = RTISolver(lagged, OPTIONS)
+    solver.initialise(x0, np.full(4, 0.5))
+    for _ in range(20):
+        result = solver.step(x0, reference, q, r, tilts)
+    assert result.success and result.states.shape == (N + 1, 16)
+    np.testing.assert_allclose(result.inputs, expected, atol=1e-4)
 
 
 def test_one_rti_step_from_hover_holds_hover(model):
