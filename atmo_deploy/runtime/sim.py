@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import ctypes
 import os
 import shutil
 import signal
@@ -13,6 +14,17 @@ from pathlib import Path
 from types import TracebackType
 
 from atmo_deploy.errors import AtmoError
+
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """In the child: get SIGTERM when the runtime dies, even by SIGKILL (Linux prctl)."""
+    try:
+        libc = ctypes.CDLL("libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass  # not Linux: the emulator outlives a killed runtime
 
 
 def free_udp_port() -> int:
@@ -38,7 +50,8 @@ class EmulatorProcess:
     """``atmo-hil serve`` sending to ``127.0.0.1:port``; a context manager that stops it.
 
     The child gets its own session, so a Ctrl-C in the terminal reaches only the runtime,
-    which then lands the emulated vehicle before stopping the emulator.
+    which then lands the emulated vehicle before stopping the emulator; if the runtime itself
+    is killed, the emulator gets SIGTERM (Linux parent-death signal) and exits.
 
     Args:
         port: UDP port the runtime listens on (the emulator sends there).
@@ -78,7 +91,8 @@ class EmulatorProcess:
         env = dict(os.environ, MAVLINK20="1")
         try:
             self._process = subprocess.Popen(self.args, stdout=sink, stderr=subprocess.STDOUT,
-                                             env=env, start_new_session=True)
+                                             env=env, start_new_session=True,
+                                             preexec_fn=_die_with_parent)
         except OSError as error:
             raise AtmoError(f"cannot start the emulator ({' '.join(self.args[:2])}): "
                             f"{error.strerror}") from None
