@@ -9,7 +9,7 @@ Messages without strings or sequences have a fixed layout and decode in bulk wit
 from __future__ import annotations
 
 import struct
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -64,10 +64,19 @@ class CdrCodec:
         self.types = dict(types)
         self.root = root
         self.layout = fixed_layout(self.types, root)
+        self._fixed = _compile_fixed(self.types, root) if self.layout is not None else None
 
     # -- encoding -----------------------------------------------------------------------------
     def encode(self, fields: Mapping[str, Any]) -> bytes:
         """Serialise a dict of field values (missing fields become 0 / "" / empty)."""
+        if self._fixed is not None:
+            packer_struct, flatten = self._fixed
+            values: list[Any] = []
+            try:
+                flatten(fields, values, self.root)
+                return ENCAPSULATION_LE + packer_struct.pack(*values)
+            except (struct.error, TypeError, ValueError, OverflowError) as error:
+                raise AtmoError(f"cannot encode {self.root}: {error}") from None
         packer = _Packer()
         try:
             self._encode_struct(self.types[self.root], fields, packer, self.root)
@@ -159,6 +168,82 @@ class CdrCodec:
                 item, offset = self._decode_struct(self.types[field.base], buf, offset)
                 items.append(item)
         return items, offset
+
+
+Flatten = Callable[[Mapping[str, Any] | None, list[Any], str], None]
+
+
+def _compile_fixed(types: Mapping[str, MessageType], root: str) -> tuple[struct.Struct, Flatten]:
+    """A precompiled struct and value flattener for a fixed-layout type (fast encoding)."""
+    fmt: list[str] = []
+    offset = 0
+
+    def compile_struct(mtype: MessageType) -> Flatten:
+        nonlocal offset
+        names = frozenset(f.name for f in mtype.fields)
+        steps: list[Callable[[Any, list[Any], str], None]] = []
+        for field in mtype.fields:
+            count = 1 if field.array_length is None else field.array_length
+            if field.is_primitive:
+                char, size = PRIMITIVES[field.base]
+                pad = -offset % size
+                if pad:
+                    fmt.append(f"{pad}x")
+                fmt.append(f"{count}{char}")
+                offset += pad + size * count
+                steps.append(_primitive_step(field, count, char))
+            else:
+                inner = [compile_struct(types[field.base]) for _ in range(count)]
+                steps.append(_nested_step(field, inner))
+
+        def flatten(value: Mapping[str, Any] | None, out: list[Any], path: str) -> None:
+            value = value or {}
+            if not names.issuperset(value):
+                unknown = sorted(set(value) - names)
+                raise AtmoError(f"{path} has no field(s) {', '.join(unknown)}; fields are "
+                                f"{', '.join(f.name for f in mtype.fields)}")
+            for step in steps:
+                step(value, out, path)
+
+        return flatten
+
+    flatten = compile_struct(types[root])
+    return struct.Struct("<" + "".join(fmt)), flatten
+
+
+def _primitive_step(field: Field, count: int,
+                    char: str) -> Callable[[Mapping[str, Any], list[Any], str], None]:
+    default = False if field.base == "bool" else (0.0 if char in "fd" else 0)
+    name, scalar = field.name, field.array_length is None
+
+    def step(value: Mapping[str, Any], out: list[Any], path: str) -> None:
+        item = value.get(name)
+        if scalar:
+            out.append(default if item is None else item)
+        elif item is None:
+            out.extend([default] * count)
+        else:
+            items = list(item)
+            if len(items) != count:
+                raise AtmoError(f"{path}.{name} needs {count} values, got {len(items)}")
+            out.extend(items)
+
+    return step
+
+
+def _nested_step(field: Field,
+                 inner: list[Flatten]) -> Callable[[Mapping[str, Any], list[Any], str], None]:
+    name, scalar = field.name, field.array_length is None
+
+    def step(value: Mapping[str, Any], out: list[Any], path: str) -> None:
+        item = value.get(name)
+        items = [item] if scalar else ([None] * len(inner) if item is None else list(item))
+        if len(items) != len(inner):
+            raise AtmoError(f"{path}.{name} needs {len(inner)} values, got {len(items)}")
+        for flatten, element in zip(inner, items, strict=True):
+            flatten(element, out, f"{path}.{name}")
+
+    return step
 
 
 def _number(base: str, value: Any, path: str) -> Any:

@@ -19,7 +19,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
-from atmo_deploy.sysid.estimate import BOOTSTRAP_REPLICATES, BOOTSTRAP_SEED, percentile_interval
+from atmo_deploy.sysid.estimate import (
+    BOOTSTRAP_REPLICATES,
+    BOOTSTRAP_SEED,
+    dot,
+    percentile_interval,
+)
 from atmo_deploy.sysid.lag_model import EventGrid, event_grid, lagged_response, lagged_responses
 
 
@@ -84,6 +89,11 @@ class _Objective:
         self._grid: EventGrid | None = None
 
     def design(self, delay: float, rise: float, fall: float) -> np.ndarray:
+        """Design matrix (measurements x columns): lagged basis rows and an offset."""
+        return self.rows(delay, rise, fall).T
+
+    def rows(self, delay: float, rise: float, fall: float) -> np.ndarray:
+        """Transposed design (columns x measurements), C-contiguous."""
         key = round(delay, 12)
         if key != self._grid_key:
             self._grid = event_grid(self.data.command_time_s, delay,
@@ -95,17 +105,19 @@ class _Objective:
         else:
             lagged = np.vstack([lagged_response(self._grid, row, rise, fall)
                                 for row in self.data.basis])
-        return np.vstack([lagged, np.ones(len(self._grid.query))]).T
+        return np.vstack([lagged, np.ones(len(self._grid.query))])
 
     def solve(self, delay: float, rise: float, fall: float) -> tuple[float, np.ndarray,
                                                                      np.ndarray]:
-        design = self.design(max(delay, 0.0), rise, fall)
-        normal = design.T @ design
+        rows = self.rows(max(delay, 0.0), rise, fall)
+        measurement = self.data.measurement
+        normal = rows @ rows.T
+        rhs = rows @ measurement
         coefficients = np.linalg.solve(normal + 1e-12 * np.trace(normal) * np.eye(len(normal)),
-                                       design.T @ self.data.measurement)
-        fitted = design @ coefficients
-        residual = self.data.measurement - fitted
-        return float(residual @ residual), coefficients, fitted
+                                       rhs)
+        fitted = coefficients @ rows
+        residual = measurement - fitted
+        return dot(residual, residual), coefficients, fitted
 
     def sse(self, delay: float, rise: float, fall: float) -> float:
         return self.solve(delay, rise, fall)[0]

@@ -63,14 +63,18 @@ def lagged_response(grid: EventGrid, command: np.ndarray, time_constant_rise_s: 
         return states[grid.query]
     decay_rise = grid.interval_s / time_constant_rise_s
     decay_fall = grid.interval_s / time_constant_fall_s
-    rising = np.ones(len(held), dtype=bool)
-    states = _linear_recursion(np.where(rising, decay_rise, decay_fall), held, start)
+    middle = np.sqrt(time_constant_rise_s * time_constant_fall_s)
+    states = _linear_recursion(grid.interval_s / middle, held, start)
+    tolerance = 1e-9 * max(float(np.max(np.abs(held))), 1e-12)
+    rising = held > states[:-1]
     for _ in range(20):
-        now_rising = held >= states[:-1]
+        states = _linear_recursion(np.where(rising, decay_rise, decay_fall), held, start)
+        gap = held - states[:-1]
+        # where command and state coincide the direction does not matter: keep it
+        now_rising = np.where(np.abs(gap) <= tolerance, rising, gap > 0)
         if np.array_equal(now_rising, rising):
             break
         rising = now_rising
-        states = _linear_recursion(np.where(rising, decay_rise, decay_fall), held, start)
     return states[grid.query]
 
 

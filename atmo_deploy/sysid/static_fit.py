@@ -7,7 +7,13 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize_scalar
 
-from atmo_deploy.sysid.estimate import Estimate, bootstrap_rows, percentile_interval, r_squared
+from atmo_deploy.sysid.estimate import (
+    Estimate,
+    bootstrap_rows,
+    dot,
+    percentile_interval,
+    r_squared,
+)
 
 SATURATION_PLATEAU = 0.97  # rows within 3 % of the peak thrust form a candidate plateau
 SATURATION_SLOPE_RATIO = 0.3  # a plateau rises by less than 30 % of the slope below it
@@ -109,7 +115,7 @@ def px4_thrust_curve(u: np.ndarray, thrust_n: np.ndarray,
         v = (u - u0) / (1 - u0)
         c_t, f = _curve_through_origin(v, thrust_n)
         residual = thrust_n - c_t * (f * v * v + (1 - f) * v)
-        return float(residual @ residual)
+        return dot(residual, residual)
 
     result = minimize_scalar(sse, bounds=(0.0, max_dead_zone), method="bounded",
                              options={"xatol": 1e-5})
@@ -125,7 +131,7 @@ def _curve_through_origin(u: np.ndarray, thrust_n: np.ndarray) -> tuple[float, f
     if not 0.0 <= f <= 1.0:
         f = float(np.clip(f, 0.0, 1.0))
         shape = f * u * u + (1 - f) * u
-        c_t = float(shape @ thrust_n / (shape @ shape))
+        c_t = dot(shape, thrust_n) / dot(shape, shape)
     return float(c_t), float(f)
 
 
@@ -169,7 +175,7 @@ def fit_k_omega_squared(selection: RowSelection, rpm: np.ndarray | None,
     square = omega**2
 
     def slope(i: np.ndarray) -> np.ndarray:
-        return np.array([square[i] @ thrust[i] / (square[i] @ square[i])])
+        return np.array([dot(square[i], thrust[i]) / dot(square[i], square[i])])
 
     k = float(slope(np.arange(len(omega)))[0])
     replicates = bootstrap_rows(len(omega), slope)

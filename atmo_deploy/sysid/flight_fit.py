@@ -1,0 +1,333 @@
+"""Fits from a flight log (rosbag2 MCAP): T_m and actuation latency from commanded
+ActuatorMotors vs measured EscStatus RPM, c_T from the thrust balance in steady flight,
+observation latency from message timestamps.
+
+ESC RPM convention (shared with the emulator): ``rpm = max_rpm * sqrt(thrust / c_T)``, thrust
+the lagged thrust, so ``(rpm / max_rpm)^2`` is the lagged thrust fraction.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from atmo_deploy.errors import AtmoError
+from atmo_deploy.flightlog import TOPICS, FlightLog
+from atmo_deploy.sysid.dynamic_fit import LagData, LagFit, fit_delay_and_lag, fit_rise_fall
+from atmo_deploy.sysid.estimate import (
+    Estimate,
+    bootstrap_rows,
+    linear_block_bootstrap,
+    percentile_interval,
+    r_squared,
+)
+from atmo_deploy.sysid.lag_model import event_grid, lagged_response
+from atmo_deploy.vehicle import Vehicle
+
+RATE_FACTOR = 10.0  # minimum telemetry rate = RATE_FACTOR / T_m
+MAX_MOTOR_SAMPLES = 20_000  # ESC samples per motor used by the lag fit (middle of the log)
+BLOCK_S = 2.0  # bootstrap block length (s)
+DELAY_MAX_S = 0.15
+MIN_EXCITATION = 0.01  # std of the commanded thrust fraction
+STEADY_RATE_RAD_S = 0.5  # |gyro| below this counts as steady flight
+AIRBORNE_FRACTION = 0.5  # thrust balance above half the weight counts as airborne
+MIN_SEGMENT_S = 1.0
+MAX_CLOCK_OFFSET_S = 1.0
+
+
+@dataclass
+class MotorFit:
+    """Lag fit of one motor (for plots and the combined estimate)."""
+
+    motor: int
+    data: LagData
+    symmetric: LagFit
+    rise_fall: LagFit
+
+
+@dataclass
+class FlightFit:
+    """Estimates and plot data of one flight log."""
+
+    name: str
+    estimates: list[Estimate]
+    warnings: list[str]
+    summary: dict[str, object]
+    motors: list[MotorFit] = field(default_factory=list)
+    balance: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+
+
+@dataclass
+class FlightSettings:
+    """Vehicle-derived settings of a flight fit."""
+
+    vehicle: Vehicle
+    thr_mdl_fac: float
+    seed: int
+
+
+def _times_s(log: FlightLog, topic: str) -> tuple[np.ndarray, str]:
+    """Message times (s): the PX4 ``timestamp`` field when set and increasing, else log_time."""
+    stamps = log.arrays(topic, "timestamp").astype(np.float64) * 1e-6
+    if stamps.size and np.all(stamps > 0) and np.all(np.diff(stamps) >= 0):
+        return stamps, "timestamp"
+    return log.arrays(topic, "log_time").astype(np.float64) * 1e-9, "log_time"
+
+
+def fit_flight(log: FlightLog, name: str, settings: FlightSettings) -> FlightFit:
+    """All flight-log fits; nulls with reasons where the log cannot identify a parameter.
+
+    Raises:
+        AtmoError: the log has none of the topics any fit needs.
+    """
+    command_topic = next((t for t in (TOPICS.actuator_motors_out, TOPICS.actuator_motors_in)
+                          if log.has(t)), None)
+    has_esc, has_imu = log.has(TOPICS.esc_status), log.has(TOPICS.sensor_combined)
+    has_odometry = log.has(TOPICS.vehicle_odometry)
+    if not ((command_topic and (has_esc or has_imu)) or has_odometry):
+        raise AtmoError(
+            f"{name}: flight log has none of the topics sysid needs (found: "
+            f"{', '.join(log.topics) or 'none'}); needs {TOPICS.actuator_motors_in} or "
+            f"{TOPICS.actuator_motors_out} with {TOPICS.esc_status} (T_m, latency) or "
+            f"{TOPICS.sensor_combined} (c_T), or {TOPICS.vehicle_odometry} (observation "
+            f"latency)")
+    all_times = np.concatenate([log.arrays(t, "log_time") for t in log.topics]) * 1e-9
+    duration = float(all_times.max() - all_times.min())
+    result = FlightFit(name, [], list(f"{name}: {w}" for w in log.warnings),
+                       {"duration_s": duration, "topics": log.topics,
+                        "command_topic": command_topic})
+    lag = _fit_motor_lags(log, command_topic, has_esc, result, settings)
+    _fit_thrust_balance(log, command_topic, has_imu, lag, result, settings)
+    result.estimates.append(_observation_latency(log, has_odometry, name))
+    return result
+
+
+def _commands(log: FlightLog, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
+    """Command times (s) and controls (n x motors, NaN = disarmed -> 0)."""
+    times, clock = _times_s(log, topic)
+    control = log.arrays(topic, "control").astype(np.float64)
+    motors = np.flatnonzero(np.isfinite(control).any(axis=0))
+    control = np.clip(np.nan_to_num(control[:, motors], nan=0.0), 0.0, 1.0)
+    return times, control, clock
+
+
+def _null_lag(reason: str, name: str) -> list[Estimate]:
+    method = "flight: delayed first-order lag of commanded thrust vs ESC RPM^2"
+    return [Estimate.null(p, "s", reason, method, source=name)
+            for p in ("T_m", "T_m_rise", "T_m_fall", "latency")]
+
+
+def _fit_motor_lags(log: FlightLog, command_topic: str | None, has_esc: bool,
+                    result: FlightFit, settings: FlightSettings) -> LagFit | None:
+    name = result.name
+    if command_topic is None or not has_esc:
+        missing = TOPICS.esc_status if command_topic else TOPICS.actuator_motors_in
+        result.estimates.extend(_null_lag(f"log has no {missing}", name))
+        return None
+    nominal = settings.vehicle.rotors.time_constant
+    command_time, control, command_clock = _commands(log, command_topic)
+    esc_time, esc_clock = _times_s(log, TOPICS.esc_status)
+    if command_clock != esc_clock or abs(np.median(command_time) - np.median(esc_time)) > \
+            MAX_CLOCK_OFFSET_S + 0.5 * (esc_time[-1] - esc_time[0]):
+        result.warnings.append(f"{name}: command and ESC timestamps are in different clocks; "
+                               f"using receive times (log_time) for both")
+        command_time = log.arrays(command_topic, "log_time") * 1e-9
+        esc_time = log.arrays(TOPICS.esc_status, "log_time") * 1e-9
+    rpm = log.arrays(TOPICS.esc_status, "esc.esc_rpm").astype(np.float64)
+    intervals = np.diff(esc_time)
+    rate = float(1.0 / np.median(intervals[intervals > 0])) if len(esc_time) > 2 else 0.0
+    result.summary["esc_rate_hz"] = rate
+    result.summary["command_rate_hz"] = float(1.0 / np.median(np.diff(command_time)))
+    needed = RATE_FACTOR / nominal
+    if rate < needed:
+        result.estimates.extend(_null_lag(
+            f"ESC telemetry rate {rate:.3g} Hz is too low for a {nominal:.3g} s time constant "
+            f"(need >= {needed:.3g} Hz = {RATE_FACTOR:g}/T_m)", name))
+        result.warnings.append(f"{name}: ESC rate {rate:.3g} Hz below {needed:.3g} Hz; no T_m "
+                               f"or latency from this log")
+        return None
+    f = settings.thr_mdl_fac
+    fraction = f * control**2 + (1 - f) * control
+    resolution = 1.0 / rate
+    fits: list[MotorFit] = []
+    for motor in range(min(control.shape[1], rpm.shape[1])):
+        if np.std(fraction[:, motor]) < MIN_EXCITATION:
+            result.warnings.append(f"{name}: motor {motor + 1} command nearly constant "
+                                   f"(std {np.std(fraction[:, motor]):.3g}); skipped")
+            continue
+        data = _motor_data(command_time, fraction[:, motor], esc_time, rpm[:, motor])
+        symmetric = fit_delay_and_lag(data, DELAY_MAX_S, resolution, nominal,
+                                      seed=settings.seed)
+        rise_fall = fit_rise_fall(data, symmetric, resolution, seed=settings.seed)
+        fits.append(MotorFit(motor, data, symmetric, rise_fall))
+    if not fits:
+        result.estimates.extend(_null_lag("motor commands nearly constant (no excitation)",
+                                          name))
+        return None
+    result.motors = fits
+    return _combine_motors(fits, result, rate)
+
+
+def _motor_data(command_time: np.ndarray, fraction: np.ndarray, esc_time: np.ndarray,
+                rpm: np.ndarray) -> LagData:
+    """Middle MAX_MOTOR_SAMPLES ESC samples and the commands that drive them."""
+    first = max(0, len(esc_time) // 2 - MAX_MOTOR_SAMPLES // 2)
+    last = min(len(esc_time), first + MAX_MOTOR_SAMPLES)
+    times, measured = esc_time[first:last], (rpm[first:last] / 1000.0) ** 2
+    start = max(int(np.searchsorted(command_time, times[0] - DELAY_MAX_S - 1.0)) - 1, 0)
+    stop = int(np.searchsorted(command_time, times[-1], side="right"))
+    block = np.floor((times - times[0]) / BLOCK_S).astype(int)
+    return LagData(command_time[start:stop], fraction[start:stop][None, :], times, measured,
+                   block)
+
+
+def _combine_motors(fits: list[MotorFit], result: FlightFit, rate: float) -> LagFit:
+    """Mean over motors; intervals from the mean of replicates drawn on the same blocks."""
+    name = result.name
+
+    def combined(attribute: str, model: str) -> tuple[float, tuple[float, float]]:
+        values = [getattr(getattr(m, model), attribute) for m in fits]
+        replicates = np.mean([getattr(getattr(m, model), attribute.replace(
+            "_s", "_replicates")) for m in fits], axis=0)
+        return float(np.mean(values)), percentile_interval(replicates)
+
+    rise, rise_ci = combined("rise_s", "rise_fall")
+    fall, fall_ci = combined("fall_s", "rise_fall")
+    asymmetric = rise_ci[1] < fall_ci[0] or fall_ci[1] < rise_ci[0]
+    model = "rise_fall" if asymmetric else "symmetric"
+    delay, delay_ci = combined("delay_s", model)
+    t_m, t_m_ci = combined("rise_s", "symmetric")
+    n = sum(m.symmetric.n for m in fits)
+    motors = ", ".join(str(m.motor + 1) for m in fits)
+    method = (f"flight: delayed first-order lag of commanded thrust vs ESC RPM^2, exact "
+              f"discretisation, mean over motors {motors}, block bootstrap ({BLOCK_S:g} s blocks)")
+    quality = {"r2": float(np.mean([m.symmetric.r2 for m in fits])), "esc_rate_hz": rate}
+    result.estimates.extend([
+        Estimate("T_m", t_m, "s", method, t_m_ci, n, quality, source=name),
+        Estimate("T_m_rise", rise, "s", method + ", rise/fall model", rise_ci, n, quality,
+                 source=name),
+        Estimate("T_m_fall", fall, "s", method + ", rise/fall model", fall_ci, n, quality,
+                 source=name),
+        Estimate("latency", delay, "s", method + " (actuation dead time, command timestamp to "
+                 "ESC sample)", delay_ci, n, {"resolution_s": 1.0 / rate}, source=name),
+    ])
+    for m in fits:
+        lag = m.rise_fall if asymmetric else m.symmetric
+        result.estimates.append(Estimate(
+            f"T_m_rotor{m.motor + 1}", m.symmetric.rise_s, "s", method, m.symmetric.rise_ci95,
+            m.symmetric.n, {"r2": m.symmetric.r2}, source=name))
+        result.estimates.append(Estimate(
+            f"latency_rotor{m.motor + 1}", lag.delay_s, "s", method, lag.delay_ci95, lag.n,
+            {}, source=name))
+    chosen = fits[0].rise_fall if asymmetric else fits[0].symmetric
+    summary = LagFit(delay, rise if asymmetric else t_m, fall if asymmetric else t_m, delay_ci,
+                     rise_ci, fall_ci, chosen.coefficients, chosen.fitted, chosen.rmse,
+                     chosen.r2, n, chosen.blocks, chosen.delay_replicates,
+                     chosen.rise_replicates, chosen.fall_replicates)
+    return summary
+
+
+def _fit_thrust_balance(log: FlightLog, command_topic: str | None, has_imu: bool,
+                        lag: LagFit | None, result: FlightFit, settings: FlightSettings) -> None:
+    name = result.name
+    method = ("flight: thrust balance mass x specific force (body z, FRD) = c_T cos(tilt) "
+              "sum(efficiency x lagged thrust fraction), steady segments, block bootstrap")
+    if command_topic is None or not has_imu:
+        missing = TOPICS.sensor_combined if command_topic else TOPICS.actuator_motors_in
+        result.estimates.append(Estimate.null("c_T", "N", f"log has no {missing}", method,
+                                              source=name))
+        return
+    vehicle = settings.vehicle
+    command_time, control, _ = _commands(log, command_topic)
+    imu_time, _ = _times_s(log, TOPICS.sensor_combined)
+    accel = log.arrays(TOPICS.sensor_combined, "accelerometer_m_s2").astype(np.float64)
+    gyro = log.arrays(TOPICS.sensor_combined, "gyro_rad").astype(np.float64)
+    if lag is None:
+        delay, rise, fall = 0.0, vehicle.rotors.time_constant, vehicle.rotors.time_constant
+        result.warnings.append(f"{name}: thrust balance uses the vehicle's T_m "
+                               f"{rise:.3g} s and zero delay (no lag fit from this log)")
+    else:
+        delay, rise, fall = lag.delay_s, lag.rise_s, lag.fall_s
+    tilt = _tilt_at(log, imu_time, result)
+    f = settings.thr_mdl_fac
+    fraction = f * control**2 + (1 - f) * control
+    efficiency = np.asarray(vehicle.rotors.efficiency)[: fraction.shape[1]]
+    grid = event_grid(command_time, delay, imu_time)
+    lagged = sum(efficiency[m] * lagged_response(grid, fraction[:, m], rise, fall)
+                 for m in range(fraction.shape[1]))
+    regressor = np.cos(tilt) * lagged
+    measured = -accel[:, 2] * vehicle.total_mass
+    weight = vehicle.total_mass * vehicle.simulation.gravity
+    steady = (measured > AIRBORNE_FRACTION * weight) & (np.linalg.norm(gyro, axis=1)
+                                                        < STEADY_RATE_RAD_S)
+    steady &= imu_time > command_time[0] + delay + 5 * max(rise, fall)
+    segments = _segments(imu_time, steady)
+    used = np.zeros(len(imu_time), dtype=bool)
+    for first, last in segments:
+        used[first:last] = True
+    seconds = float(sum(imu_time[last - 1] - imu_time[first] for first, last in segments))
+    result.summary["balance_segments"] = [[round(float(imu_time[a]), 3),
+                                           round(float(imu_time[b - 1]), 3)] for a, b in segments]
+    if seconds < 5 * MIN_SEGMENT_S:
+        result.estimates.append(Estimate.null(
+            "c_T", "N", f"only {seconds:.1f} s of steady airborne flight (need "
+            f"{5 * MIN_SEGMENT_S:g} s)", method, int(used.sum()), name))
+        return
+    block = np.floor((imu_time[used] - imu_time[used][0]) / BLOCK_S).astype(int)
+    coefficient, replicates = linear_block_bootstrap(regressor[used][:, None], measured[used],
+                                                     block)
+    fitted = regressor[used] * coefficient[0]
+    result.balance = (imu_time[used], measured[used], fitted)
+    result.warnings.append(f"{name}: thrust balance used {len(segments)} steady segments, "
+                           f"{seconds:.1f} s of {result.summary['duration_s']:.1f} s (ignores "
+                           f"drag and ground effect)")
+    result.estimates.append(Estimate(
+        "c_T", float(coefficient[0]), "N", method, percentile_interval(replicates[:, 0]),
+        int(used.sum()), {"r2": r_squared(measured[used], fitted), "steady_s": seconds},
+        source=name))
+
+
+def _tilt_at(log: FlightLog, times: np.ndarray, result: FlightFit) -> np.ndarray:
+    if not log.has(TOPICS.tilt_angle):
+        result.warnings.append(f"{result.name}: no {TOPICS.tilt_angle}; thrust balance assumes "
+                               f"tilt 0 rad")
+        return np.zeros(len(times))
+    tilt_time, _ = _times_s(log, TOPICS.tilt_angle)
+    angle = log.arrays(TOPICS.tilt_angle, "angle").astype(np.float64)
+    index = np.clip(np.searchsorted(tilt_time, times, side="right") - 1, 0, len(angle) - 1)
+    return angle[index]
+
+
+def _segments(times: np.ndarray, mask: np.ndarray) -> list[tuple[int, int]]:
+    """Runs of ``mask`` lasting at least MIN_SEGMENT_S, as (first, stop) index pairs."""
+    edges = np.flatnonzero(np.diff(np.r_[0, mask.astype(int), 0]))
+    pairs = zip(edges[::2], edges[1::2], strict=True)
+    return [(int(a), int(b)) for a, b in pairs if times[b - 1] - times[a] >= MIN_SEGMENT_S]
+
+
+def _observation_latency(log: FlightLog, has_odometry: bool, name: str) -> Estimate:
+    method = ("flight: odometry receive time (MCAP log_time) minus timestamp_sample, median, "
+              "block bootstrap")
+    if not has_odometry:
+        return Estimate.null("observation_latency", "s", f"log has no {TOPICS.vehicle_odometry}",
+                             method, source=name)
+    received = log.arrays(TOPICS.vehicle_odometry, "log_time").astype(np.float64) * 1e-9
+    stamp = log.arrays(TOPICS.vehicle_odometry, "timestamp").astype(np.float64) * 1e-6
+    sample = log.arrays(TOPICS.vehicle_odometry, "timestamp_sample").astype(np.float64) * 1e-6
+    sample = np.where(sample > 0, sample, stamp)
+    latency = received - sample
+    median = float(np.median(latency))
+    if not 0.0 <= median <= MAX_CLOCK_OFFSET_S:
+        return Estimate.null(
+            "observation_latency", "s",
+            f"odometry timestamps are not in the receive clock (median offset {median:.3g} s): "
+            f"PX4 boot time without timesync (UXRCE_DDS_SYNCT=0?)", method, len(latency), name)
+    rate = len(latency) / max(received[-1] - received[0], 1e-9)
+    block = max(1, int(BLOCK_S * rate))
+    replicates = bootstrap_rows(len(latency), lambda i: np.array([np.median(latency[i])]),
+                                block=block)
+    return Estimate("observation_latency", median, "s", method,
+                    percentile_interval(replicates[:, 0]), len(latency),
+                    {"transport_s": float(np.median(received - stamp)),
+                     "estimator_s": float(np.median(stamp - sample))}, source=name)

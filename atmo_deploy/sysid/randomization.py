@@ -1,0 +1,190 @@
+"""Domain-randomisation ranges for training (``randomization.yaml``, schema atmo-randomization/1).
+
+Rule from identified values (documented in docs/sysid.md): each parameter is sampled uniformly
+in ``nominal * (1 +/- w)`` with ``w = max(10 %, 2 x the relative half-width of its 95 %
+interval)`` (the interval covers estimation error; the factor 2 and the floor cover what a
+stand or one flight does not see: battery, temperature, other motors). Where the inputs say
+nothing the paper's ranges are used: c_T, c_M and tilt rate +/-20 %, T_m U(0.10, 0.20) s,
+observation delay 0.02 s in [0, 0.04] s (from none, as in simulation, up to two 50 Hz control
+periods).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from atmo_deploy.errors import AtmoError
+from atmo_deploy.vehicle import Vehicle
+
+SCHEMA = "atmo-randomization/1"
+UNITS: dict[str, str] = {
+    "thrust_coefficient": "N",
+    "moment_coefficient": "m",
+    "motor_time_constant": "s",
+    "observation_delay": "s",
+    "tilt_rate_limit": "rad/s",
+}
+RELATIVE_FLOOR = 0.10
+INTERVAL_FACTOR = 2.0
+PAPER_RELATIVE = 0.20
+PAPER_TIME_CONSTANT_S = (0.10, 0.20)
+PAPER_DELAY_S = (0.0, 0.04)
+DELAY_FLOOR_S = 0.01
+
+
+@dataclass(frozen=True)
+class ParameterRange:
+    """Uniform range of one randomised parameter (``low <= nominal <= high``, SI unit)."""
+
+    nominal: float
+    low: float
+    high: float
+    unit: str
+    rule: str
+
+    def to_dict(self) -> dict[str, Any]:
+        """YAML form."""
+        return {"nominal": _tidy(self.nominal), "low": _tidy(self.low),
+                "high": _tidy(self.high), "unit": self.unit, "rule": self.rule}
+
+
+@dataclass(frozen=True)
+class Randomization:
+    """All randomised parameters; keys are exactly those of :data:`UNITS`."""
+
+    source: str
+    parameters: dict[str, ParameterRange]
+    schema: str = SCHEMA
+
+    def __getitem__(self, name: str) -> ParameterRange:
+        return self.parameters[name]
+
+    def to_dict(self) -> dict[str, Any]:
+        """YAML form (schema, source, parameters)."""
+        return {"schema": self.schema, "source": self.source,
+                "parameters": {k: self.parameters[k].to_dict() for k in UNITS}}
+
+
+def _tidy(value: float) -> float:
+    return float(f"{value:.6g}")
+
+
+def relative_range(nominal: float, ci95: tuple[float, float] | None, unit: str,
+                   what: str) -> ParameterRange:
+    """Range nominal * (1 +/- max(10 %, 2 x relative CI half-width)) from an estimate."""
+    half = 0.0 if ci95 is None else max(nominal - ci95[0], ci95[1] - nominal) / nominal
+    width = max(RELATIVE_FLOOR, INTERVAL_FACTOR * half)
+    rule = (f"identified ({what}): nominal x (1 +/- {width:.3g}), width = max(10 %, 2 x 95 % "
+            f"interval half-width {half:.2%})")
+    return ParameterRange(nominal, nominal * (1 - width), nominal * (1 + width), unit, rule)
+
+
+def delay_range(nominal: float, ci95: tuple[float, float] | None, what: str) -> ParameterRange:
+    """Absolute range for a delay: nominal +/- max(10 ms, 2 x CI half-width), not below 0."""
+    half = 0.0 if ci95 is None else max(nominal - ci95[0], ci95[1] - nominal)
+    width = max(DELAY_FLOOR_S, INTERVAL_FACTOR * half)
+    rule = (f"identified ({what}): nominal +/- {width:.3g} s, width = max(10 ms, 2 x 95 % "
+            f"interval half-width {half:.3g} s), clipped at 0")
+    return ParameterRange(nominal, max(0.0, nominal - width), nominal + width, "s", rule)
+
+
+def paper_ranges(vehicle: Vehicle) -> dict[str, ParameterRange]:
+    """The paper's ranges around the vehicle's values (used where the data says nothing)."""
+    rotors = vehicle.rotors
+    c_t = float(sum(rotors.thrust_coefficient) / len(rotors.thrust_coefficient))
+    c_m = float(sum(rotors.moment_coefficient) / len(rotors.moment_coefficient))
+    rate = vehicle.tilt.rate_limit
+    rule = "no data: paper default +/-20 % around the vehicle value"
+    return {
+        "thrust_coefficient": ParameterRange(c_t, 0.8 * c_t, 1.2 * c_t, "N", rule),
+        "moment_coefficient": ParameterRange(c_m, 0.8 * c_m, 1.2 * c_m, "m", rule),
+        "motor_time_constant": ParameterRange(
+            rotors.time_constant, min(PAPER_TIME_CONSTANT_S[0], rotors.time_constant),
+            max(PAPER_TIME_CONSTANT_S[1], rotors.time_constant), "s",
+            "no data: paper default U(0.10, 0.20) s"),
+        "observation_delay": ParameterRange(
+            vehicle.delays.observation_delay,
+            min(PAPER_DELAY_S[0], vehicle.delays.observation_delay),
+            max(PAPER_DELAY_S[1], vehicle.delays.observation_delay), "s",
+            "no data: default [0, 0.04] s (none as in simulation, up to two 50 Hz control "
+            "periods)"),
+        "tilt_rate_limit": ParameterRange(rate, 0.8 * rate, 1.2 * rate, "rad/s", rule),
+    }
+
+
+def default_randomization(vehicle: Vehicle) -> Randomization:
+    """The paper's randomisation around ``vehicle`` (what training uses without sysid)."""
+    return Randomization("paper defaults around the vehicle parameters",
+                         paper_ranges(vehicle))
+
+
+def save_randomization(randomization: Randomization, path: str | Path) -> None:
+    """Write ``randomization.yaml`` atomically (temporary file renamed into place)."""
+    path = Path(path)
+    tmp = path.with_name(path.name + ".tmp")
+    header = (f"# Domain-randomisation ranges, schema {SCHEMA}: uniform in [low, high], SI units."
+              f"\n")
+    tmp.write_text(header + yaml.safe_dump(randomization.to_dict(), sort_keys=False,
+                                           width=100))
+    tmp.replace(path)
+
+
+def load_randomization(path: str | Path) -> Randomization:
+    """Load and validate ``randomization.yaml``.
+
+    Raises:
+        AtmoError: unreadable file, wrong schema, missing or unknown parameter, wrong unit,
+            non-finite or negative values, or not ``low <= nominal <= high``.
+    """
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise AtmoError(f"{path}: no such randomization file") from None
+    except (OSError, UnicodeDecodeError) as error:
+        raise AtmoError(f"{path}: cannot read ({error})") from None
+    except yaml.YAMLError:
+        raise AtmoError(f"{path}: not valid YAML") from None
+    if not isinstance(data, dict):
+        raise AtmoError(f"{path}: expected a mapping with schema, source, parameters")
+    if data.get("schema") != SCHEMA:
+        raise AtmoError(f"{path}: schema must be {SCHEMA!r}, got {data.get('schema')!r}")
+    parameters = data.get("parameters")
+    if not isinstance(parameters, dict):
+        raise AtmoError(f"{path}: 'parameters' must be a mapping")
+    missing = [k for k in UNITS if k not in parameters]
+    unknown = [k for k in parameters if k not in UNITS]
+    if missing or unknown:
+        raise AtmoError(f"{path}: parameters missing {missing or 'none'}, unknown "
+                        f"{unknown or 'none'}; expected {', '.join(UNITS)}")
+    ranges = {name: _parse_range(path, name, parameters[name]) for name in UNITS}
+    return Randomization(str(data.get("source", "")), ranges)
+
+
+def _parse_range(path: Path, name: str, entry: Any) -> ParameterRange:
+    if not isinstance(entry, dict):
+        raise AtmoError(f"{path}: parameters.{name} must be a mapping")
+    values = {}
+    for key in ("nominal", "low", "high"):
+        value = entry.get(key)
+        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(
+                value):
+            raise AtmoError(f"{path}: parameters.{name}.{key} must be a finite number, got "
+                            f"{value!r}")
+        values[key] = float(value)
+    if entry.get("unit") != UNITS[name]:
+        raise AtmoError(f"{path}: parameters.{name}.unit must be {UNITS[name]!r}, got "
+                        f"{entry.get('unit')!r}")
+    if not values["low"] <= values["nominal"] <= values["high"]:
+        raise AtmoError(f"{path}: parameters.{name} needs low <= nominal <= high, got "
+                        f"{values['low']}, {values['nominal']}, {values['high']}")
+    if values["low"] < 0 or (name != "observation_delay" and values["low"] <= 0):
+        raise AtmoError(f"{path}: parameters.{name}.low must be positive (observation_delay: "
+                        f"non-negative), got {values['low']}")
+    return ParameterRange(values["nominal"], values["low"], values["high"], UNITS[name],
+                          str(entry.get("rule", "")))
