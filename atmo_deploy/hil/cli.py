@@ -101,12 +101,14 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 
 
 def _cmd_serve(args: argparse.Namespace) -> int:
-    from atmo_deploy.hil.emulator import Emulator, EmulatorConfig
-
     if args.speed < 0:
         raise AtmoError(f"--speed must be >= 0 (0 = as fast as possible), got {args.speed}")
     vehicle = load_vehicle(args.vehicle)
-    config = EmulatorConfig(vehicle=vehicle, scenario=scenario_from_args(args),
+    scenario = scenario_from_args(args)
+    # imported after the input is validated: filterpy alone takes ~0.8 s to import
+    from atmo_deploy.hil.emulator import Emulator, EmulatorConfig
+
+    config = EmulatorConfig(vehicle=vehicle, scenario=scenario,
                             speed=args.speed, realtime=args.realtime, mavlink=args.mavlink,
                             bind=args.mavlink_bind,
                             log_path=None if args.log is None else Path(args.log))
