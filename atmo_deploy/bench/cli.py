@@ -20,6 +20,7 @@ from atmo_deploy.bench.grid import CONDITIONS, parse_grid
 from atmo_deploy.bench.results import ResultRow, read_csv, summarize, write_csv, write_json
 from atmo_deploy.bench.runners import (
     BenchConditions,
+    Pushes,
     iter_runs,
     run_controller_grid,
     run_policy_grid,
@@ -50,27 +51,29 @@ def _check_controllers(args: argparse.Namespace) -> list[str]:
     return controllers
 
 
-def _run_mujoco(args: argparse.Namespace, controllers: list[str]) -> tuple[list[ResultRow], dict]:
+def run_mujoco(args: argparse.Namespace, controllers: list[str], pushes: Pushes
+               ) -> tuple[list[ResultRow], dict]:
+    """Every (controller, condition, seed) over ``pushes`` in MuJoCo; rows and run config."""
     vehicle = load_vehicle(args.vehicle)
-    grid = parse_grid(args.grid)
     conditions = BenchConditions(observation_noise=args.noise)
     rows: list[ResultRow] = []
     timings: dict[str, float] = {}
     runs = list(iter_runs(controllers, _conditions(args), args.seeds))
-    total = sum(grid.size for _ in runs)
+    count = len(pushes[0])
+    total = count * len(runs)
     with tqdm(total=total, desc="atmo-bench", unit="episode", file=sys.stderr,
               disable=args.quiet) as bar:
         for controller, condition, seed in runs:
             bar.set_postfix_str(f"{controller}/{condition}/seed {seed}")
             started = time.perf_counter()
             if controller in MODEL_BASED:
-                rows += run_controller_grid(controller, vehicle, grid, condition, seed,
+                rows += run_controller_grid(controller, vehicle, pushes, condition, seed,
                                             conditions, workers=args.workers,
                                             ray_address=args.ray, progress=bar.update)
             else:
-                rows += run_policy_grid(args.policy, vehicle, grid, condition, seed,
+                rows += run_policy_grid(args.policy, vehicle, pushes, condition, seed,
                                         conditions, name=controller)
-                bar.update(grid.size)
+                bar.update(count)
             key = f"{controller}/{condition}"
             timings[key] = timings.get(key, 0.0) + time.perf_counter() - started
     config = {"grid": args.grid, "seeds": args.seeds, "backend": args.backend,
@@ -85,14 +88,21 @@ def _cmd_disturbance(args: argparse.Namespace) -> int:
         raise AtmoError("--seeds must be at least 1")
     out = Path(args.output)
     out.mkdir(parents=True, exist_ok=True)
+    grid = parse_grid(args.grid)
+    pushes = grid.pushes()
+    extra: dict = {}
     if args.backend == "hil":
-        from atmo_deploy.bench.hil_backend import run_hil
+        from atmo_deploy.bench.hil_backend import run_hil, sim_to_sim_gap, subset_indices
 
-        rows, config = run_hil(args, controllers, _conditions(args))
+        chosen = subset_indices(grid.size, args.subset)
+        subset = (pushes[0][chosen], pushes[1][chosen])
+        rows, config = run_hil(args, controllers, _conditions(args), subset)
+        reference, _ = run_mujoco(args, controllers, subset)
+        extra["gap_hil_minus_mujoco"] = sim_to_sim_gap(rows, reference)
     else:
-        rows, config = _run_mujoco(args, controllers)
+        rows, config = run_mujoco(args, controllers, pushes)
     write_csv(rows, out / "results.csv")
-    summary = {"config": config, "results": summarize(rows)}
+    summary = {"config": config, "results": summarize(rows), **extra}
     write_json(summary, out / "summary.json")
     figures = [heatmap_figure(rows, condition, out / f"heatmap_{condition}.png")
                for condition in sorted({r.condition for r in rows})]
@@ -163,6 +173,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="mujoco (default) or hil: a subset through atmo-hil + atmo-deploy")
     run.add_argument("--subset", type=int, default=4,
                      help="with --backend hil: number of pushes flown (spread over the grid)")
+    run.add_argument("--hil-speed", type=float, default=2.0,
+                     help="with --backend hil: emulator speed-up (vehicle s per wall s; the "
+                          "controller must keep up: 2 leaves the MPC room on 2 cores)")
     run.add_argument("--vehicle", help="vehicle.yaml (default: ATMO defaults)")
     run.add_argument("--workers", type=int, help="local processes for model-based controllers")
     run.add_argument("--ray", metavar="ADDRESS",

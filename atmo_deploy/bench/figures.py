@@ -36,14 +36,27 @@ def _cell_means(rows: list[ResultRow], metric: str) -> tuple[np.ndarray, np.ndar
     keys = sorted(cells)
     magnitudes = np.array([k[0] for k in keys])
     angles = np.array([k[1] for k in keys])
-    values = np.array([np.nanmean(cells[k]) for k in keys])
+    values = np.array([_nanmean(cells[k]) for k in keys])
     return magnitudes, angles, values
+
+
+def _nanmean(values: list[float]) -> float:
+    finite = [v for v in values if np.isfinite(v)]
+    return float(np.mean(finite)) if finite else float("nan")
+
+
+def _spans_an_area(magnitudes: np.ndarray, angles: np.ndarray) -> bool:
+    """True when the points are not all on one line (interpolation needs a 2-D hull)."""
+    if magnitudes.size < 3:
+        return False
+    points = np.column_stack([magnitudes, angles])
+    return bool(np.linalg.matrix_rank(points[1:] - points[0], tol=1e-9) == 2)
 
 
 def _panel(axis, rows: list[ResultRow], metric: str, limits: tuple[float, float]):
     magnitudes, angles, values = _cell_means(rows, metric)
     image = None
-    if np.unique(magnitudes).size > 1 and np.unique(angles).size > 1:
+    if _spans_an_area(magnitudes, angles):
         fine_m, fine_a = np.meshgrid(np.linspace(magnitudes.min(), magnitudes.max(), 120),
                                      np.linspace(angles.min(), angles.max(), 120))
         surface = griddata((magnitudes, angles), values, (fine_m, fine_a), method="linear")

@@ -45,11 +45,16 @@ class PushGrid:
 
     def forces_body(self, thrust_coefficient: float) -> np.ndarray:
         """Push force vectors (N, body FLU frame, z = 0), shape (size, 3)."""
-        angles, magnitudes = self.pushes()
-        radians = np.radians(angles)
-        force = magnitudes * thrust_coefficient
-        return np.stack([force * np.cos(radians), force * np.sin(radians),
-                         np.zeros_like(force)], axis=-1)
+        return push_forces_body(*self.pushes(), thrust_coefficient)
+
+
+def push_forces_body(angles_deg: np.ndarray, magnitudes_ct: np.ndarray,
+                     thrust_coefficient: float) -> np.ndarray:
+    """Force vectors (N, body FLU, z = 0) of pushes given by direction (deg) and size (c_T)."""
+    radians = np.radians(angles_deg)
+    force = np.asarray(magnitudes_ct) * thrust_coefficient
+    return np.stack([force * np.cos(radians), force * np.sin(radians), np.zeros_like(force)],
+                    axis=-1)
 
 
 def push_grid(rows: int = 8, cols: int = 8) -> PushGrid:

@@ -24,8 +24,8 @@ import numpy as np
 from atmo_deploy.bench.grid import (
     PUSH_DURATION_S,
     PUSH_START_S,
-    PushGrid,
     condition_efficiency,
+    push_forces_body,
 )
 from atmo_deploy.bench.results import ResultRow
 from atmo_deploy.errors import AtmoError
@@ -52,9 +52,13 @@ class BenchConditions:
     observation_noise: bool = False
 
 
-def _rows(controller: str, condition: str, seed: int, grid: PushGrid,
+Pushes = tuple[np.ndarray, np.ndarray]
+"""Flattened push directions (deg, body xy) and magnitudes (c_T), e.g. ``PushGrid.pushes()``."""
+
+
+def _rows(controller: str, condition: str, seed: int, pushes: Pushes,
           outcome: LandingOutcome) -> list[ResultRow]:
-    angles, magnitudes = grid.pushes()
+    angles, magnitudes = pushes
     return [
         ResultRow(
             controller=controller, condition=condition, seed=seed,
@@ -64,30 +68,30 @@ def _rows(controller: str, condition: str, seed: int, grid: PushGrid,
             touchdown_tilt_deg=float(math.degrees(outcome.touchdown_tilt_rad[i])),
             success=bool(outcome.success[i]), terminated=bool(outcome.terminated[i]),
         )
-        for i in range(grid.size)
+        for i in range(len(angles))
     ]
 
 
-def run_policy_grid(policy: str | Path, vehicle: Vehicle, grid: PushGrid, condition: str,
+def run_policy_grid(policy: str | Path, vehicle: Vehicle, pushes: Pushes, condition: str,
                     seed: int, conditions: BenchConditions, name: str = "rl"
                     ) -> list[ResultRow]:
-    """All pushes of ``grid`` for a policy bundle, in one batch; one row per push."""
+    """All ``pushes`` for a policy bundle, in one batch; one row per push."""
     from atmo_deploy.train.evaluate import EvalSpec, evaluate
 
-    n = grid.size
+    n = len(pushes[0])
     control_period = vehicle.simulation.control_period
     spec = EvalSpec(
         episodes=n, push=False, randomize=False, noise=conditions.observation_noise, seed=seed,
         motor_time_constant=conditions.motor_time_constant_s,
         delay_steps=round(conditions.observation_delay_s / control_period),
         efficiency=condition_efficiency(condition),
-        push_force_flu=grid.forces_body(_thrust_coefficient(vehicle)),
+        push_force_flu=push_forces_body(*pushes, _thrust_coefficient(vehicle)),
         push_start_s=np.full(n, PUSH_START_S), push_duration_s=np.full(n, PUSH_DURATION_S),
         position_enu=np.tile([0.0, 0.0, conditions.start_height_m], (n, 1)),
         quat_enu_flu=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), tilt_rad=np.zeros(n),
     )
     result = evaluate(str(policy), vehicle, spec)
-    return _rows(name, condition, seed, grid, result.outcome)
+    return _rows(name, condition, seed, pushes, result.outcome)
 
 
 def _thrust_coefficient(vehicle: Vehicle) -> float:
@@ -180,20 +184,20 @@ def _map_ray(tasks: list[_EpisodeTask], address: str,
     return outcomes
 
 
-def run_controller_grid(name: str, vehicle: Vehicle, grid: PushGrid, condition: str, seed: int,
+def run_controller_grid(name: str, vehicle: Vehicle, pushes: Pushes, condition: str, seed: int,
                         conditions: BenchConditions, workers: int | None = None,
                         ray_address: str | None = None,
                         progress: Callable[[int], None] = lambda _: None) -> list[ResultRow]:
-    """All pushes of ``grid`` for a model-based controller; one episode per push."""
+    """All ``pushes`` for a model-based controller; one episode per push."""
     controller_factory(name)  # fail early on an unknown name
-    forces = grid.forces_body(_thrust_coefficient(vehicle))
+    forces = push_forces_body(*pushes, _thrust_coefficient(vehicle))
     tasks = [_EpisodeTask(name, vehicle, tuple(float(v) for v in force), condition, conditions,
                           seed) for force in forces]
     if ray_address is not None:
         outcomes = _map_ray(tasks, ray_address, progress)
     else:
         outcomes = _map_local(tasks, workers or min(2, os.cpu_count() or 1), progress)
-    return _rows(name, condition, seed, grid, _concatenate(outcomes))
+    return _rows(name, condition, seed, pushes, _concatenate(outcomes))
 
 
 def iter_runs(controllers: list[str], conditions: list[str], seeds: int

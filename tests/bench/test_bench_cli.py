@@ -107,3 +107,23 @@ def test_compare_needs_results(tmp_path):
     result = _bench("compare", str(tmp_path))
     assert result.returncode == 2
     assert "no summary.json or results.csv" in result.stderr
+
+
+def test_hil_backend_flies_a_push_through_the_emulator_and_reports_the_gap(tmp_path):
+    out = tmp_path / "hil"
+    result = _bench("disturbance", "--controller", "mpc", "--backend", "hil", "--grid", "2x2",
+                    "--subset", "1", "--quiet", "-o", str(out))
+    assert result.returncode == 0, result.stderr
+    with (out / "results.csv").open() as handle:
+        rows = list(csv.DictReader(handle))
+    assert len(rows) == 1
+    assert float(rows[0]["magnitude_cT"]) == pytest.approx(0.6)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["config"]["backend"] == "hil"
+    gap = summary["gap_hil_minus_mujoco"]
+    assert len(gap["pushes"]) == 1
+    # The smallest push: both paths land, and the emulated flight (EKF, MAVLink latency)
+    # lands within 0.5 m/s and 0.3 m of the MuJoCo benchmark.
+    assert gap["success_agreement"] == 1.0
+    assert abs(gap["touchdown_speed_mean_abs"]) < 0.5
+    assert abs(gap["final_distance_mean_abs"]) < 0.3
