@@ -97,6 +97,10 @@ def _fit_flight(log: Path | None) -> None:
         print(f"   atmo-sysid fit on the flight log failed (exit {code})")
 
 
+def _fmt(value: float | None, spec: str) -> str:
+    return "-" if value is None else format(value, spec)
+
+
 def main() -> int:
     """Run the demo; 0 when the flight landed successfully."""
     started = time.monotonic()
@@ -109,10 +113,10 @@ def main() -> int:
     _say(f"done in {time.monotonic() - started:.0f} s")
     if report is not None:
         verdict = "landed successfully" if report.get("success") else "did not land successfully"
-        print(f"   the flight {verdict}: tilt {report.get('touchdown_tilt_deg')} deg, "
-              f"touchdown {report.get('touchdown_speed')} m/s, "
-              f"{report.get('distance_to_goal')} m from the goal, failsafe "
-              f"{report.get('failsafe')}")
+        print(f"   the flight {verdict}: tilt {_fmt(report.get('touchdown_tilt_deg'), '.1f')} "
+              f"deg, touchdown {_fmt(report.get('touchdown_speed'), '.2f')} m/s, "
+              f"{_fmt(report.get('distance_to_goal'), '.2f')} m from the goal, failsafe "
+              f"{report.get('failsafe') or 'none'}")
     if log is not None:
         print(f"   flight log: {log.relative_to(REPO)}")
     return 0 if report is not None and report.get("success") else 1
