@@ -144,3 +144,17 @@ def test_short_state_blackout_in_flight_is_flown_through(vehicle):
     outcome = result.outcome
     assert outcome.touched_down[0] and not outcome.belly_landing[0]
     assert outcome.touchdown_distance[0] < 0.4
+
+
+def test_yaw_stays_continuous_across_plus_minus_pi(vehicle):
+    """Euler yaw jumps from +179 to -179 deg between two ticks; the MPC state must continue at
+    181 deg (a 2 deg turn), not 358 deg away from its plan and its yaw reference."""
+    controller = MPCController(vehicle)
+    left = euler_zyx_to_quat(0.0, 0.0, np.radians(-89.0))  # ENU yaw -89 deg = NED yaw 179 deg
+    right = euler_zyx_to_quat(0.0, 0.0, np.radians(-91.0))  # NED yaw 181 deg, reads -179
+    controller.act(_state(quat=left))
+    assert np.degrees(controller.last_plan[0, 3]) == pytest.approx(179.0)
+    assert np.degrees(mpc_state(_state(quat=right))[3]) == pytest.approx(-179.0)
+    controller.act(_state(time_s=0.02, quat=right))
+    assert np.degrees(controller.last_plan[0, 3]) == pytest.approx(181.0)
+    assert np.all(np.abs(np.degrees(controller.last_plan[:, 3]) - 180.0) < 10.0)
