@@ -53,12 +53,12 @@ def test_policy_grid_is_reproducible_for_a_fixed_seed(policy_dir):
     vehicle = default_vehicle()
     grid = parse_grid("2x3")
     conditions = BenchConditions(observation_noise=True)
-    first = run_policy_grid(policy_dir, vehicle, grid, "nominal", 3, conditions)
-    second = run_policy_grid(policy_dir, vehicle, grid, "nominal", 3, conditions)
+    first = run_policy_grid(policy_dir, vehicle, grid.pushes(), "nominal", 3, conditions)
+    second = run_policy_grid(policy_dir, vehicle, grid.pushes(), "nominal", 3, conditions)
     assert len(first) == 6
     # NaN (no touchdown) compares equal to NaN here.
     np.testing.assert_equal([astuple(r) for r in first], [astuple(r) for r in second])
-    other = run_policy_grid(policy_dir, vehicle, grid, "nominal", 4, conditions)
+    other = run_policy_grid(policy_dir, vehicle, grid.pushes(), "nominal", 4, conditions)
     assert [r.seed for r in other] == [4] * 6
 
 
