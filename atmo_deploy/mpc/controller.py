@@ -3,8 +3,8 @@
 Each :meth:`MPCController.act` converts the :class:`~atmo_deploy.control.VehicleState` (ENU/FLU)
 into the MPC state (NED/FRD, ZYX Euler, relative to the goal), builds the descent reference, the
 predicted tilt and the blended weights along the horizon, performs one RTI step and returns the
-first input. The tilt command follows the tilt rule; once below the thrust-cut height the motors
-are commanded to 0.
+first input. The tilt command follows the tilt rule. The MPC engages (starts its descent
+reference) at the first :meth:`MPCController.act` after :meth:`MPCController.reset`.
 
 Once the lowest wheel point is within ``grounded_clearance_m`` of the ground the robot is
 grounded for the rest of the flight: motors 0, tilt rule, no more solves.

@@ -1,13 +1,14 @@
 """The MPC's references: the descent trajectory and the tilt rule (released simulation MPC).
 
 Descent (after ``traj_descent_time`` in the released code, atmo-robot.md section 7): hold the
-goal's xy, descend at a constant speed v from the height at engagement (at most ``max_depth``),
+goal's xy, descend at a constant speed v from the height at engagement (at most ``max_height``),
 zero attitude and rates, the yaw at engagement; ``z_ref`` is NED relative to the goal, so 0 is
 the ground, and ``vz_ref = v`` while the reference moves. One departure: the released reference
 is indexed by time, ``clip(z0 + v t, -2, 0)``; from 1.25 m it reaches the wheels' touchdown
 height in about 2.2 s, before the arms can reach the flight tilt (50 deg takes 2.2 s at pi/8
-rad/s), so the wheels touch at about 45 deg. Here the reference height pauses at the transition
-height z* until the tilt has reached the flight tilt, then continues down.
+rad/s), so the wheels touch at about 45 deg. Here the reference height pauses at
+``pause_height_m`` (0.45 m, just above z*) until the tilt has reached the flight tilt, then
+continues down.
 
 Tilt: full rate towards the drive configuration while the tilt is below the flight limit (50 deg)
 or the base is below the transition height z*, else hold. Once the wheels are on the ground the
@@ -29,7 +30,8 @@ class ReferenceConfig:
 
     Attributes:
         descent_speed_m_s: v, downward speed of the descent reference (m/s).
-        max_depth_m: highest start of the descent reference (m above the goal).
+        max_height_m: the descent reference starts at most this high (m above the goal; the
+            released reference is clipped at z = -2 m).
         flight_tilt_rad: tilt (rad) the arms go to in flight, before the transition height.
         grounded_clearance_m: once the lowest wheel point is less than this height above the
             ground (m) the robot counts as grounded and the motors are commanded to 0 for the
@@ -39,7 +41,7 @@ class ReferenceConfig:
     """
 
     descent_speed_m_s: float = 0.5
-    max_depth_m: float = 2.0
+    max_height_m: float = 2.0
     flight_tilt_rad: float = float(np.radians(50.0))
     grounded_clearance_m: float = 0.03
     pause_height_m: float = 0.45
@@ -86,7 +88,7 @@ class DescentReference:
     def start(self, time_s: float, height_m: float, yaw_rad: float) -> None:
         """Engage at ``time_s`` (s) at ``height_m`` (m above the goal) with yaw ``yaw_rad``."""
         self._time_s = time_s
-        self._height_m = min(height_m, self.config.max_depth_m)
+        self._height_m = min(height_m, self.config.max_height_m)
         self._yaw_rad = yaw_rad
 
     @property

@@ -19,7 +19,6 @@ BLAS limited to one thread.
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 
 import casadi as ca
@@ -63,14 +62,12 @@ class RTIResult:
         status: the QP solver's return status (text).
         inputs: planned inputs (N, 4), normalised.
         states: planned states (N + 1, nx).
-        qp_ms: wall time of the QP solve (ms).
     """
 
     success: bool
     status: str
     inputs: np.ndarray
     states: np.ndarray
-    qp_ms: float
 
 
 _BLAS = ThreadpoolController()
@@ -96,8 +93,9 @@ class RTISolver:
         self.inputs = np.tile(command, (self.options.nodes, 1))
 
     def shift(self, elapsed_s: float) -> None:
-        """Move the warm start ``elapsed_s`` (s) forward in time, linear interpolation."""
-        fraction = elapsed_s / self.options.interval_s
+        """Move the warm start ``elapsed_s`` (s, negative counts as 0) forward in time, linear
+        interpolation; the last node and input are held."""
+        fraction = max(elapsed_s, 0.0) / self.options.interval_s
         whole = int(np.floor(fraction))
         part = fraction - whole
         nodes = self.options.nodes
@@ -150,10 +148,8 @@ class RTISolver:
         r_all = r.reshape(-1)
         hessian = m_all.T @ (q_all[:, None] * m_all) + np.diag(r_all)
         gradient = m_all.T @ (q_all * error) + r_all * u_bar.reshape(-1)
-        started = time.perf_counter()
         solution = self._qp(h=hessian, g=gradient, lbx=-u_bar.reshape(-1),
                             ubx=1.0 - u_bar.reshape(-1), lba=np.zeros(0), uba=np.zeros(0))
-        qp_ms = (time.perf_counter() - started) * 1e3
         stats = self._qp.stats()
         step = np.asarray(solution["x"]).ravel()
         inputs = np.clip(u_bar + step.reshape(n, NU), 0.0, 1.0)
@@ -163,4 +159,4 @@ class RTISolver:
         if success:
             self.states, self.inputs = states, inputs
         return RTIResult(success=success, status=str(stats.get("return_status", "")),
-                         inputs=inputs, states=states, qp_ms=qp_ms)
+                         inputs=inputs, states=states)

@@ -116,6 +116,9 @@ def test_shift_moves_the_plan_forward(model):
     assert solver.states[-1, 2] == N
     solver.shift(2 * OPTIONS.interval_s)
     np.testing.assert_allclose(solver.inputs[:3, 0], [2.25, 3.25, 4.25])
+    before = solver.inputs.copy()
+    solver.shift(-0.5)  # a clock step backwards leaves the plan in place
+    np.testing.assert_array_equal(solver.inputs, before)
 
 
 def test_weight_sets_are_the_released_ones():
