@@ -29,13 +29,14 @@ from atmo_deploy.vehicle import load_vehicle
 VEHICLE = load_vehicle(None)
 
 
-class NaNAfter:
-    """A LandingPD that returns NaN motors from its ``n``-th tick on."""
+class FailsAfter:
+    """A LandingPD that, from its ``n``-th tick on, returns NaN motors or raises (as
+    RLController does on a non-finite network output)."""
 
-    name = "nan-after"
+    name = "fails-after"
 
-    def __init__(self, n: int) -> None:
-        self.inner, self.n, self.ticks = LandingPD(VEHICLE), n, 0
+    def __init__(self, n: int, how: str) -> None:
+        self.inner, self.n, self.how, self.ticks = LandingPD(VEHICLE), n, how, 0
         self.control_period = self.inner.control_period
 
     def reset(self) -> None:
@@ -44,6 +45,8 @@ class NaNAfter:
     def act(self, state: VehicleState) -> Command:
         self.ticks += 1
         command = self.inner.act(state)
+        if self.ticks >= self.n and self.how == "raise":
+            raise AtmoError("policy output is not finite")
         if self.ticks >= self.n:
             return Command(motors=np.array([0.5, math.nan, 0.5, 0.5]), tilt_rate=0.0)
         return command
@@ -80,12 +83,14 @@ def test_heartbeat_loss_in_offboard_fails_safe_and_lands(fake_px4, tmp_path):
     _assert_failsafe_stopped_stream(log, "heartbeat lost")
 
 
-def test_nan_controller_output_fails_safe_without_sending_it(fake_px4, tmp_path):
+@pytest.mark.parametrize(("how", "cause"), [("nan", "bad controller output: motors"),
+                                            ("raise", "controller failed: policy output")])
+def test_bad_controller_output_fails_safe_without_sending_it(fake_px4, tmp_path, how, cause):
     port = fake_px4(speed=4.0)
-    report, log = _fly(port, NaNAfter(10), tmp_path)
-    assert report.failsafe is not None and report.failsafe.startswith("bad controller output")
+    report, log = _fly(port, FailsAfter(10, how), tmp_path)
+    assert report.failsafe is not None and report.failsafe.startswith(cause)
     assert report.ticks == 9 and report.landed_by == "failsafe"
-    _assert_failsafe_stopped_stream(log, "bad controller output")
+    _assert_failsafe_stopped_stream(log, cause)
     assert np.all(np.isfinite(log.arrays(TOPICS.actuator_motors_in, "control")[:, :4]))
 
 
@@ -106,11 +111,14 @@ def test_slow_odometry_is_refused_before_arming(fake_px4, tmp_path):
     assert not log.has(TOPICS.actuator_motors_in)  # nothing was ever commanded
 
 
-def test_cli_refuses_a_policy_of_another_layout_in_one_line(untrained_bundle, tmp_path):
+@pytest.mark.parametrize(("key", "value", "word"), [("layout", "atmo-obs-v0", "atmo-obs-v0"),
+                                                   ("control_period", 0.01, "0.01 s")])
+def test_cli_refuses_a_policy_that_does_not_match_in_one_line(untrained_bundle, tmp_path, key,
+                                                              value, word):
     bad = tmp_path / "bad"
     bad.mkdir()
     meta = json.loads((untrained_bundle / "policy.json").read_text())
-    meta["layout"] = "atmo-obs-v0"
+    meta[key] = value
     (bad / "policy.json").write_text(json.dumps(meta))
     (bad / "policy.onnx").write_bytes((untrained_bundle / "policy.onnx").read_bytes())
     result = subprocess.run(
@@ -120,4 +128,4 @@ def test_cli_refuses_a_policy_of_another_layout_in_one_line(untrained_bundle, tm
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("atmo-deploy: error: ")
-    assert "atmo-obs-v0" in lines[0]
+    assert word in lines[0]
