@@ -37,7 +37,6 @@ from atmo_deploy.vehicle import MOTOR_LAYOUT, NUM_ROTORS, Vehicle
 
 NX = 12  # state size
 NU = NUM_ROTORS  # input size
-STATE_NAMES = ("x", "y", "z", "psi", "theta", "phi_roll", "vx", "vy", "vz", "wx", "wy", "wz")
 # Sign of body y (FRD) of each arm; the right arm rotates +tilt about body x, the left -tilt.
 _ARM_SIDE = {"armr": 1.0, "arml": -1.0}
 
@@ -157,8 +156,7 @@ class PredictionModel:
         step: ``F(x, u, tilt) -> x_next`` over one shooting interval.
         linearised: ``(x, u, tilt) -> (x_next, A, B)`` with A = dF/dx, B = dF/du.
         compiled: :attr:`linearised` is JIT-compiled native code.
-        hover_command: normalised command per motor (all equal) whose vertical thrust carries
-            the weight at a given tilt (rad); used as the flight-cost input reference.
+        mass: total mass (kg).
     """
 
     def __init__(self, vehicle: Vehicle, interval_s: float, integrator_steps: int = 1,
@@ -260,7 +258,9 @@ class PredictionModel:
         return float(self._clearance(state[:NX], tilt_rad))
 
     def hover_command(self, tilt_rad: float) -> float:
-        """Equal command on all motors whose vertical thrust equals the weight (may exceed 1)."""
+        """Equal command on all motors whose vertical thrust equals the weight at ``tilt_rad``
+        (rad), level; may exceed 1 (beyond about 61 deg). The warm start and the failsafe use it.
+        """
         return float(self._hover(tilt_rad))
 
     def composite(self, tilt_rad: float) -> tuple[float, np.ndarray, np.ndarray]:
