@@ -32,6 +32,9 @@ ORIGIN_LON_DEG = -118.1257
 ORIGIN_ALTITUDE_AMSL = 230.0
 #: Motor command while armed on the ground (PX4 spins the motors at idle when armed).
 IDLE_COMMAND = 0.05
+#: Period (s) of the autopilot's position and attitude controller (100 Hz; PX4 runs its position
+#: control at 50 Hz): commands are held over the physics steps in between.
+CONTROL_PERIOD_S = 0.01
 #: Largest gap (s) between two actuator setpoints that still counts as a stream (2 Hz).
 STREAM_MAX_GAP_S = 0.5
 #: How long (s) the stream must have been present before Offboard may engage.
@@ -85,6 +88,7 @@ class Commander:
         self._air_timer = 0.0
         self._disarm_at: float | None = None
         self._last_commands = np.zeros(4)
+        self._next_control_s = 0.0
 
     # ----------------------------------------------------------------- requests (MAVLink)
     def arm(self, now_s: float, estimate: Estimate | None, force: bool) -> int:
@@ -190,6 +194,10 @@ class Commander:
     def _autopilot(self, now_s: float, dt: float, estimate: Estimate | None) -> np.ndarray:
         if estimate is None or self._setpoint is None:
             return np.full(4, IDLE_COMMAND)
+        if now_s < self._next_control_s - 1e-9:
+            return self._last_commands
+        dt = max(dt, CONTROL_PERIOD_S)
+        self._next_control_s = now_s + CONTROL_PERIOD_S
         if self.mode is FlightMode.TAKEOFF:
             self._advance_takeoff(now_s, dt, estimate)
         elif self.mode is FlightMode.LAND:

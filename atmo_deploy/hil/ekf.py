@@ -21,7 +21,14 @@ from dataclasses import dataclass
 import numpy as np
 from filterpy.kalman import ExtendedKalmanFilter
 
-from atmo_deploy.hil.rotations import conjugate, multiply, rotate_body, rotation_matrix
+from atmo_deploy.hil.rotations import (
+    conjugate,
+    integrate_in_place,
+    multiply,
+    rotate_body,
+    rotate_vector,
+    rotation_matrix,
+)
 from atmo_deploy.hil.sensors import ImuNoise, ImuSample, MocapNoise, MocapSample
 
 _H = np.zeros((6, 15))
@@ -82,10 +89,10 @@ def _strapdown(state: NavState, sample: ImuSample, gravity: np.ndarray) -> None:
     dt = sample.time_s - state.time_s
     if dt <= 0.0:
         return
-    accel_world = rotation_matrix(state.quat) @ (sample.accel_flu - state.accel_bias) + gravity
-    state.position += state.velocity * dt + 0.5 * accel_world * dt * dt
+    accel_world = rotate_vector(state.quat, sample.accel_flu - state.accel_bias) + gravity
+    state.position += (state.velocity + (0.5 * dt) * accel_world) * dt
     state.velocity += accel_world * dt
-    state.quat = rotate_body(state.quat, (sample.gyro_flu - state.gyro_bias) * dt)
+    integrate_in_place(state.quat, sample.gyro_flu - state.gyro_bias, dt)
     state.time_s = sample.time_s
 
 

@@ -182,6 +182,7 @@ class MavlinkServer:
                          for msg_id, hz in rates_hz.items()}
         self._step_us = emulator.physics.dt_us
         self._ned_cache: tuple[int, dict[str, np.ndarray]] | None = None
+        self._blocked = False
 
     # ----------------------------------------------------------------- I/O
     def close(self) -> None:
@@ -199,6 +200,7 @@ class MavlinkServer:
 
     def service(self, emulator: Emulator) -> None:
         """Once per physics step: read packets, apply delayed ones, send what is due."""
+        self._blocked = emulator.telemetry_blocked()
         self._receive(emulator)
         now_us = emulator.time_us
         for data, address in self._incoming.due(now_us):
@@ -263,7 +265,7 @@ class MavlinkServer:
         return out
 
     def _send(self, emulator: Emulator, message: mavlink2.MAVLink_message) -> None:
-        if emulator.telemetry_blocked():
+        if self._blocked:
             return
         data = message.pack(self._mav)
         passed = self._outgoing.admit(data, emulator.time_us)

@@ -200,7 +200,7 @@ def _attitude_from_thrust(thrust_enu: np.ndarray, yaw_rad: float) -> np.ndarray:
     y_axis = cross(z_axis, heading)
     y_axis /= np.linalg.norm(y_axis)
     x_axis = cross(y_axis, z_axis)
-    return from_matrix(np.column_stack([x_axis, y_axis, z_axis]))
+    return from_matrix(np.array([x_axis, y_axis, z_axis]).T)
 
 
 def yaw_of(quat_enu_flu: np.ndarray) -> float:

@@ -49,3 +49,15 @@ def cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Cross product of two 3-vectors (numpy's general version costs ~15 µs)."""
     return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2],
                      a[0] * b[1] - a[1] * b[0]])
+
+
+def rotate_vector(quat: np.ndarray, vector: np.ndarray) -> np.ndarray:
+    """``vector`` (body axes) expressed in world axes."""
+    out = np.empty(3)
+    mujoco.mju_rotVecQuat(out, vector, quat)
+    return out
+
+
+def integrate_in_place(quat: np.ndarray, rate_body: np.ndarray, dt: float) -> None:
+    """Advance ``quat`` (modified in place, kept unit) by body rate (rad/s) over dt (s)."""
+    mujoco.mju_quatIntegrate(quat, rate_body, dt)
