@@ -27,6 +27,8 @@ with c = C - B in body axes and tau_C the moment about C.
 
 from __future__ import annotations
 
+import os
+import tempfile
 import warnings
 from dataclasses import dataclass
 
@@ -189,7 +191,10 @@ class PredictionModel:
         outputs = [x_next, ca.jacobian(x_next, x), ca.jacobian(x_next, u)]
         self.compiled = False
         if compile_linearisation:
-            jit = {"jit": True, "compiler": "shell", "jit_options": {"flags": ["-O2"]}}
+            # Source and library go to the system temp directory, not the working directory.
+            jit = {"jit": True, "compiler": "shell", "jit_name": "atmo_mpc_linearised",
+                   "jit_options": {"flags": ["-O2"],
+                                   "directory": tempfile.gettempdir() + os.sep}}
             try:
                 self.linearised = ca.Function("atmo_linearised", [x, u, tilt], outputs,
                                               ["x", "u", "tilt"], ["x_next", "A", "B"], jit)
