@@ -217,3 +217,23 @@ def test_wheel_clearance_matches_mujoco_wheel_geoms(vehicle, fine_model, tilt_de
                                    quat_enu_flu=quat, velocity_enu=np.zeros(3),
                                    rates_flu=np.zeros(3), tilt_rad=tilt))
     assert fine_model.wheel_clearance(state, tilt) == pytest.approx(lowest, abs=1e-4)
+
+
+def test_compiled_linearisation_equals_the_virtual_machine(vehicle):
+    compiled = PredictionModel(vehicle, interval_s=0.1, compile_linearisation=True)
+    assert compiled.compiled
+    plain = PredictionModel(vehicle, interval_s=0.1)
+    rng = np.random.default_rng(3)
+    for _ in range(3):
+        x, u, tilt = rng.normal(size=12) * 0.3, rng.uniform(0, 1, 4), rng.uniform(0, 1.5)
+        for a, b in zip(compiled.linearised(x, u, tilt), plain.linearised(x, u, tilt), strict=True):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-12, atol=1e-12)
+
+
+def test_missing_compiler_falls_back_with_a_warning(vehicle, monkeypatch):
+    monkeypatch.setenv("PATH", "/nonexistent")
+    with pytest.warns(RuntimeWarning, match="not compiled"):
+        model = PredictionModel(vehicle, interval_s=0.1, compile_linearisation=True)
+    assert not model.compiled
+    x_next, _, _ = model.linearised(np.zeros(12), np.full(4, 0.5), 0.0)
+    assert np.all(np.isfinite(np.asarray(x_next)))
