@@ -1,19 +1,115 @@
-"""`atmo-sysid`: identify c_T, c_M, T_m and latency (issue: sysid)."""
+"""`atmo-sysid`: identify c_T, c_M, T_m and latency; write training ranges.
+
+Subcommands:
+    fit FILE...              stand CSVs and/or flight MCAPs -> sysid.json, vehicle.yaml,
+                             randomization.yaml, plots (in -o DIR, default ./sysid-out)
+    simulate-stand OUT.csv   synthetic stand log from known parameters
+    simulate-flight OUT.mcap synthetic hover flight log from known parameters
+"""
 
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from atmo_deploy.errors import AtmoError, run_cli
+from atmo_deploy.sysid.estimate import BOOTSTRAP_SEED
+from atmo_deploy.sysid.pipeline import FitOptions, run_fit
+from atmo_deploy.sysid.synthetic import (
+    FlightProfile,
+    MotorTruth,
+    StandProfile,
+    simulate_flight,
+    simulate_stand,
+    write_stand_csv,
+)
+from atmo_deploy.vehicle import load_vehicle
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="atmo-sysid",
+        description="Identify c_T, c_M, thr_mdl_fac, T_m (rise/fall) and latency from "
+                    "thrust-stand CSVs and flight MCAP logs, and write training ranges.")
+    commands = parser.add_subparsers(dest="command", required=True)
+    fit = commands.add_parser("fit", help="fit stand CSVs and/or flight logs")
+    fit.add_argument("files", nargs="+", type=Path, help="stand CSV, .mcap or rosbag2 folder")
+    fit.add_argument("-o", "--output", type=Path, default=Path("sysid-out"),
+                     help="output folder (default ./sysid-out)")
+    fit.add_argument("--vehicle", type=Path, help="base vehicle.yaml (default: ATMO)")
+    fit.add_argument("--pwm-min", type=float, help="µs at command 0 (default: vehicle)")
+    fit.add_argument("--pwm-max", type=float, help="µs at command 1 (default: vehicle)")
+    fit.add_argument("--plots", action=argparse.BooleanOptionalAction, default=True,
+                     help="write PNG plots (default on)")
+    fit.add_argument("--seed", type=int, default=BOOTSTRAP_SEED, help="bootstrap seed")
+
+    stand = commands.add_parser("simulate-stand", help="write a synthetic stand CSV")
+    stand.add_argument("output", type=Path)
+    _truth_arguments(stand)
+    stand.add_argument("--rate", type=float, default=500.0, help="sample rate (Hz)")
+    stand.add_argument("--duration", type=float, default=60.0, help="length (s)")
+    stand.add_argument("--seed", type=int, default=0)
+
+    flight = commands.add_parser("simulate-flight", help="write a synthetic flight MCAP")
+    flight.add_argument("output", type=Path)
+    _truth_arguments(flight)
+    flight.add_argument("--duration", type=float, default=60.0, help="length (s)")
+    flight.add_argument("--esc-rate", type=float, default=500.0, help="ESC telemetry (Hz)")
+    flight.add_argument("--command-rate", type=float, default=100.0, help="commands (Hz)")
+    flight.add_argument("--seed", type=int, default=0)
+    return parser
+
+
+def _truth_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--vehicle", type=Path, help="vehicle.yaml giving the truth "
+                                                     "(default: ATMO)")
+    parser.add_argument("--delay", type=float, default=0.012, help="dead time (s)")
+    parser.add_argument("--rise", type=float, help="rise time constant (s), default vehicle")
+    parser.add_argument("--fall", type=float, help="fall time constant (s), default vehicle")
+
+
+def _truth(args: argparse.Namespace) -> MotorTruth:
+    vehicle = load_vehicle(args.vehicle)
+    truth = MotorTruth.from_vehicle(vehicle, delay_s=args.delay)
+    rise = truth.time_constant_rise_s if args.rise is None else args.rise
+    fall = truth.time_constant_fall_s if args.fall is None else args.fall
+    if min(rise, fall) <= 0 or args.delay < 0:
+        raise AtmoError("--rise and --fall must be positive, --delay non-negative")
+    return MotorTruth(truth.thrust_coefficient_n, truth.thr_mdl_fac, truth.moment_coefficient_m,
+                      rise, fall, args.delay, truth.max_rpm, truth.pwm_min_us, truth.pwm_max_us)
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = argparse.ArgumentParser(
-        prog="atmo-sysid", description="identify c_T, c_M, T_m and latency. Not implemented yet"
-    )
-    parser.parse_args(argv)
-    raise AtmoError("not implemented yet in this version")
+    args = _parser().parse_args(argv)
+    if args.command == "fit":
+        options = FitOptions(args.output, load_vehicle(args.vehicle), args.pwm_min,
+                             args.pwm_max, args.plots, args.seed)
+        result = run_fit(args.files, options)
+        print(result.table)
+        for warning in result.document["warnings"]:
+            print(f"warning: {warning}", file=sys.stderr)
+        print(f"wrote {len(result.written)} files to {args.output}")
+        return 0
+    if args.duration <= 0:
+        raise AtmoError("--duration must be positive")
+    truth = _truth(args)
+    if args.command == "simulate-stand":
+        if args.rate <= 0:
+            raise AtmoError("--rate must be positive")
+        frame = simulate_stand(truth, StandProfile(rate_hz=args.rate, duration_s=args.duration,
+                                                   seed=args.seed))
+        write_stand_csv(frame, args.output)
+        print(f"wrote {args.output} ({len(frame)} rows at {args.rate:g} Hz)")
+        return 0
+    vehicle = load_vehicle(args.vehicle)
+    profile = FlightProfile(duration_s=args.duration, esc_rate_hz=args.esc_rate,
+                            command_rate_hz=args.command_rate, seed=args.seed)
+    if min(args.esc_rate, args.command_rate) <= 0:
+        raise AtmoError("--esc-rate and --command-rate must be positive")
+    simulate_flight(args.output, vehicle, truth, profile)
+    print(f"wrote {args.output} ({args.duration:g} s, ESC at {args.esc_rate:g} Hz)")
+    return 0
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -27,6 +27,8 @@ from atmo_deploy.sysid.estimate import (
 )
 from atmo_deploy.sysid.lag_model import EventGrid, event_grid, lagged_response, lagged_responses
 
+MAX_LOG_STEP = 1.0  # bootstrap replicates moving log T by more than this are degenerate
+
 
 @dataclass
 class LagData:
@@ -160,8 +162,10 @@ def fit_delay_and_lag(data: LagData, delay_max_s: float, resolution_s: float,
     replicates = _linearised_bootstrap(design_at, np.array([delay, log_t]), coefficients, data,
                                        resolution_s, seed)
     delay_reps, t_reps = replicates[:, 0], np.exp(replicates[:, 1])
-    return LagFit(delay, time_constant, time_constant, percentile_interval(delay_reps),
-                  percentile_interval(t_reps), percentile_interval(t_reps), coefficients, fitted,
+    blocks = len(np.unique(data.block))
+    t_ci = percentile_interval(t_reps, time_constant, blocks)
+    return LagFit(delay, time_constant, time_constant,
+                  percentile_interval(delay_reps, delay, blocks), t_ci, t_ci, coefficients, fitted,
                   *_quality(data, total), delay_reps, t_reps, t_reps, delays, profile)
 
 
@@ -186,8 +190,10 @@ def fit_rise_fall(data: LagData, start: LagFit, resolution_s: float,
                                        coefficients, data, resolution_s, seed + 1)
     delay_reps = replicates[:, 0]
     rise_reps, fall_reps = np.exp(replicates[:, 1]), np.exp(replicates[:, 2])
-    return LagFit(delay, rise, fall, percentile_interval(delay_reps),
-                  percentile_interval(rise_reps), percentile_interval(fall_reps), coefficients,
+    blocks = len(np.unique(data.block))
+    return LagFit(delay, rise, fall, percentile_interval(delay_reps, delay, blocks),
+                  percentile_interval(rise_reps, rise, blocks),
+                  percentile_interval(fall_reps, fall, blocks), coefficients,
                   fitted, *_quality(data, total), delay_reps, rise_reps, fall_reps)
 
 
@@ -242,4 +248,8 @@ def _linearised_bootstrap(design_at: Callable[[np.ndarray], np.ndarray], nonline
     weights = np.stack([np.bincount(row, minlength=n_blocks) for row in draws]).astype(float)
     normal = (weights @ jtj).reshape(-1, p, p) + 1e-12 * np.eye(p)
     delta = np.linalg.solve(normal, (weights @ jtr)[..., None])[..., 0] / scale
+    # a replicate that leaves out every step of one kind cannot identify a constant: its
+    # linearised step is meaningless, so it is dropped (NaN) rather than exponentiated
+    degenerate = np.abs(delta[:, 1:len(nonlinear)]).max(axis=1) > MAX_LOG_STEP
+    delta[degenerate] = np.nan
     return np.r_[nonlinear, coefficients][None, :] + delta

@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy.stats import t as student_t
 
 BOOTSTRAP_SEED = 20250613
 BOOTSTRAP_REPLICATES = 200
@@ -28,6 +29,11 @@ class Estimate:
     quality: dict[str, float] = field(default_factory=dict)
     reason: str | None = None
     source: str = ""
+
+    def __post_init__(self) -> None:
+        if self.ci95 is not None and not all(np.isfinite(self.ci95)):
+            self.ci95 = None
+            self.quality = {**self.quality, "ci95_unidentifiable": 1.0}
 
     @classmethod
     def null(cls, name: str, unit: str, reason: str, method: str = "", n: int = 0,
@@ -56,11 +62,25 @@ def _round(value: float | None) -> float | None:
     return float(f"{value:.6g}")
 
 
-def percentile_interval(samples: np.ndarray) -> tuple[float, float]:
-    """Two-sided 95 % percentile interval of bootstrap replicates."""
+def percentile_interval(samples: np.ndarray, estimate: float | None = None,
+                        n_blocks: int | None = None) -> tuple[float, float]:
+    """Two-sided 95 % bootstrap interval.
+
+    Plain percentiles of the replicates; with ``estimate`` and ``n_blocks`` (the number of
+    resampled blocks) the distances from the estimate to the 2.5/97.5 % percentiles are
+    scaled by t(0.975, n-1)/1.96 * sqrt(n/(n-1)), the usual small-sample correction (the
+    bootstrap underestimates the spread when there are few blocks). When more than 10 % of
+    the replicates are degenerate (NaN) the interval is (NaN, NaN): not identifiable.
+    """
     finite = samples[np.isfinite(samples)]
+    if finite.size < 0.9 * samples.size:
+        return (float("nan"), float("nan"))
     low, high = np.percentile(finite, [2.5, 97.5])
-    return float(low), float(high)
+    if estimate is None or n_blocks is None or n_blocks < 3:
+        return float(low), float(high)
+    factor = student_t.ppf(0.975, n_blocks - 1) / 1.959964 * np.sqrt(n_blocks / (n_blocks - 1))
+    return (float(estimate - factor * (estimate - low)),
+            float(estimate + factor * (high - estimate)))
 
 
 def bootstrap_rows(n_rows: int, statistic: Callable[[np.ndarray], np.ndarray],

@@ -190,7 +190,8 @@ def _combine_motors(fits: list[MotorFit], result: FlightFit, rate: float) -> Lag
         values = [getattr(getattr(m, model), attribute) for m in fits]
         replicates = np.mean([getattr(getattr(m, model), attribute.replace(
             "_s", "_replicates")) for m in fits], axis=0)
-        return float(np.mean(values)), percentile_interval(replicates)
+        value = float(np.mean(values))
+        return value, percentile_interval(replicates, value, fits[0].symmetric.blocks)
 
     rise, rise_ci = combined("rise_s", "rise_fall")
     fall, fall_ci = combined("fall_s", "rise_fall")
@@ -283,7 +284,8 @@ def _fit_thrust_balance(log: FlightLog, command_topic: str | None, has_imu: bool
                            f"{seconds:.1f} s of {result.summary['duration_s']:.1f} s (ignores "
                            f"drag and ground effect)")
     result.estimates.append(Estimate(
-        "c_T", float(coefficient[0]), "N", method, percentile_interval(replicates[:, 0]),
+        "c_T", float(coefficient[0]), "N", method,
+        percentile_interval(replicates[:, 0], float(coefficient[0]), int(block[-1]) + 1),
         int(used.sum()), {"r2": r_squared(measured[used], fitted), "steady_s": seconds},
         source=name))
 

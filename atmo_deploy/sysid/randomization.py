@@ -76,8 +76,15 @@ def _tidy(value: float) -> float:
 
 def relative_range(nominal: float, ci95: tuple[float, float] | None, unit: str,
                    what: str) -> ParameterRange:
-    """Range nominal * (1 +/- max(10 %, 2 x relative CI half-width)) from an estimate."""
-    half = 0.0 if ci95 is None else max(nominal - ci95[0], ci95[1] - nominal) / nominal
+    """Range nominal * (1 +/- max(10 %, 2 x relative CI half-width)) from an estimate.
+
+    Without an interval the paper's +/-20 % is used around the identified value.
+    """
+    if ci95 is None:
+        return ParameterRange(nominal, nominal * (1 - PAPER_RELATIVE),
+                              nominal * (1 + PAPER_RELATIVE), unit,
+                              f"identified ({what}) without an interval: nominal x (1 +/- 0.2)")
+    half = max(nominal - ci95[0], ci95[1] - nominal) / nominal
     width = max(RELATIVE_FLOOR, INTERVAL_FACTOR * half)
     rule = (f"identified ({what}): nominal x (1 +/- {width:.3g}), width = max(10 %, 2 x 95 % "
             f"interval half-width {half:.2%})")

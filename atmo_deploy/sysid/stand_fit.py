@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from atmo_deploy.errors import AtmoError
 from atmo_deploy.sysid.dynamic_fit import LagData, LagFit, fit_delay_and_lag, fit_rise_fall
 from atmo_deploy.sysid.estimate import (
     Estimate,
@@ -101,6 +102,9 @@ def step_table(data: StandData, order: np.ndarray) -> StepTable:
 def fit_stand(data: StandData, settings: StandSettings) -> StandFit:
     """Static and (where the rate allows) dynamic fits of one stand recording."""
     name = data.path.name
+    if np.ptp(data.command_us) == 0:
+        raise AtmoError(f"{data.path}: the command is {data.command_us[0]:g} µs in all "
+                        f"{data.rows} rows; a fit needs several command levels")
     warnings = list(data.warnings)
     order = np.argsort(data.time_s, kind="stable")
     backwards = int(np.sum(np.diff(data.time_s) < 0))
@@ -244,6 +248,7 @@ def _refit_static_on_model(data: StandData, order: np.ndarray, steps: StepTable,
     thrust = data.thrust_n[order][keep] - bias
     block = step_of_row[keep]
     coefficients, replicates = linear_block_bootstrap(lagged, thrust, block)
+    n_blocks = len(np.unique(block))
     fitted = lagged @ coefficients
     r2 = r_squared(thrust, fitted)
     method = ("stand dynamic model: thrust regressed on the lagged command "
@@ -257,11 +262,13 @@ def _refit_static_on_model(data: StandData, order: np.ndarray, steps: StepTable,
         c_t_reps = replicates[:, 0] + replicates[:, 1]
         f_reps = replicates[:, 1] / c_t_reps
         f_value = float(coefficients[1] / c_t)
-        f_estimate = Estimate("thr_mdl_fac", f_value, "-", method, percentile_interval(f_reps),
+        f_estimate = Estimate("thr_mdl_fac", f_value, "-", method,
+                              percentile_interval(f_reps, f_value, n_blocks),
                               len(thrust), {"r2": r2}, source=name)
     quality = {"r2": r2, "rmse_n": float(np.sqrt(np.mean((thrust - fitted) ** 2))),
                "dead_zone_u": result.curve[2] if result.curve else 0.0}
-    replacements = {"c_T": Estimate("c_T", c_t, "N", method, percentile_interval(c_t_reps),
+    replacements = {"c_T": Estimate("c_T", c_t, "N", method,
+                                    percentile_interval(c_t_reps, c_t, n_blocks),
                                     len(thrust), quality, source=name)}
     if f_estimate is not None and 0.0 <= f_estimate.value <= 1.0:
         replacements["thr_mdl_fac"] = f_estimate
@@ -274,8 +281,9 @@ def _refit_static_on_model(data: StandData, order: np.ndarray, steps: StepTable,
         noise = float(np.std(torque - torque_fit))
         explained = abs(slope[0]) * float(np.ptp(modelled))
         if explained >= TORQUE_SIGNAL_TO_NOISE * noise:
-            low, high = sorted(abs(x) for x in percentile_interval(np.sign(slope[0])
-                                                                    * slope_reps[:, 0]))
+            signed = np.sign(slope[0]) * slope_reps[:, 0]
+            low, high = sorted(abs(x) for x in percentile_interval(signed, abs(slope[0]),
+                                                                    n_blocks))
             replacements["c_M"] = Estimate(
                 "c_M", abs(float(slope[0])), "m",
                 "stand dynamic model: torque = c_M x modelled thrust + bias, block bootstrap",

@@ -18,6 +18,8 @@ from atmo_deploy.sysid.estimate import (
 SATURATION_PLATEAU = 0.97  # rows within 3 % of the peak thrust form a candidate plateau
 SATURATION_SLOPE_RATIO = 0.3  # a plateau rises by less than 30 % of the slope below it
 TORQUE_SIGNAL_TO_NOISE = 5.0  # torque range explained by thrust must exceed 5 x residual noise
+DEAD_ZONE_MIN = 0.01  # a dead zone below 1 % of the command range is not modelled
+DEAD_ZONE_GAIN = 0.9  # ... nor one that cuts the squared error by less than 10 %
 
 
 @dataclass
@@ -123,6 +125,23 @@ def px4_thrust_curve(u: np.ndarray, thrust_n: np.ndarray,
     return (*_curve_through_origin((u - u0) / (1 - u0), thrust_n), u0)
 
 
+def needs_dead_zone(u: np.ndarray, thrust_n: np.ndarray, max_dead_zone: float) -> bool:
+    """True when a dead zone of at least 1 % cuts the squared error by at least 10 %."""
+    if max_dead_zone < DEAD_ZONE_MIN:
+        return False
+    _, _, u0 = px4_thrust_curve(u, thrust_n, max_dead_zone)
+    if u0 < DEAD_ZONE_MIN:
+        return False
+
+    def sse(dead_zone: float) -> float:
+        v = (u - dead_zone) / (1 - dead_zone)
+        c_t, f = _curve_through_origin(v, thrust_n)
+        residual = thrust_n - c_t * (f * v * v + (1 - f) * v)
+        return dot(residual, residual)
+
+    return sse(u0) < DEAD_ZONE_GAIN * sse(0.0)
+
+
 def _curve_through_origin(u: np.ndarray, thrust_n: np.ndarray) -> tuple[float, float]:
     design = np.column_stack([u, u * u])
     (linear, quadratic), *_ = np.linalg.lstsq(design, thrust_n, rcond=None)
@@ -145,6 +164,8 @@ def fit_thrust_curve(selection: RowSelection, name: str) -> tuple[Estimate, Esti
         return (Estimate.null("c_T", "N", reason, method, len(u), name),
                 Estimate.null("thr_mdl_fac", "-", reason, method, len(u), name))
     max_dead_zone = max(0.0, float(u.min()) - 1e-3)
+    if not needs_dead_zone(u, thrust, max_dead_zone):
+        max_dead_zone = 0.0
     c_t, f, u0 = px4_thrust_curve(u, thrust, max_dead_zone)
     v = (u - u0) / (1 - u0)
     fitted = c_t * (f * v * v + (1 - f) * v)
