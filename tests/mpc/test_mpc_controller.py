@@ -9,7 +9,8 @@ import pytest
 
 from atmo_deploy.control import Command, VehicleState
 from atmo_deploy.frames import euler_zyx_to_quat
-from atmo_deploy.mpc import MPCConfig, MPCController, mpc_state
+from atmo_deploy.mpc import BlendedCost, MPCConfig, MPCController, mpc_state
+from atmo_deploy.mpc.cost import HARDWARE_FLIGHT, HARDWARE_NEAR_GROUND
 from atmo_deploy.simulate import fly_episode
 from atmo_deploy.vehicle import load_vehicle
 
@@ -65,6 +66,17 @@ def test_nominal_landing_with_the_motor_lag_model(vehicle):
     controller = MPCController(vehicle, MPCConfig(motor_lag=True))
     assert controller.model.nx == 16
     outcome = fly_episode(controller, vehicle, duration_s=4.0).outcome
+    assert outcome.touched_down[0] and not outcome.belly_landing[0]
+    assert outcome.touchdown_distance[0] < 0.4
+    assert np.degrees(outcome.touchdown_tilt_rad[0]) >= 55.0
+    assert outcome.touchdown_speed[0] <= 1.2
+
+
+def test_nominal_landing_with_the_hardware_weights(vehicle):
+    """The released hardware weight sets (velocity tracking) also land within the acceptance."""
+    cost = BlendedCost(flight=HARDWARE_FLIGHT, near_ground=HARDWARE_NEAR_GROUND)
+    outcome = fly_episode(MPCController(vehicle, MPCConfig(cost=cost)), vehicle,
+                          duration_s=4.0).outcome
     assert outcome.touched_down[0] and not outcome.belly_landing[0]
     assert outcome.touchdown_distance[0] < 0.4
     assert np.degrees(outcome.touchdown_tilt_rad[0]) >= 55.0
