@@ -60,7 +60,8 @@ def check_estimate_values(state: VehicleState, limits: SafetyLimits) -> str | No
 
 def check_telemetry(telemetry: Telemetry, limits: SafetyLimits,
                     tilt_range_rad: tuple[float, float]) -> str | None:
-    """Pre-arm: ODOMETRY rate, sane values, tilt feedback present and in range."""
+    """Pre-arm: ODOMETRY rate, sane values, tilt feedback present and in range, the goal
+    inside the envelope around the vehicle."""
     rate = telemetry.odometry_rate_hz()
     if rate < limits.min_odometry_rate_hz:
         return (f"ODOMETRY arrives at {rate:.1f} Hz of vehicle time, the policy needs >= "
@@ -73,7 +74,14 @@ def check_telemetry(telemetry: Telemetry, limits: SafetyLimits,
         return f"tilt feedback {tilt:.3f} rad is outside [{low:.2f}, {high:.2f}] rad"
     state = telemetry.state()
     assert state is not None  # odometry and tilt are present
-    return check_estimate_values(state, limits)
+    cause = check_estimate_values(state, limits)
+    if cause is not None:
+        return cause
+    distance = float(np.linalg.norm(state.goal_enu[:2] - state.position_enu[:2]))
+    if distance > limits.max_distance_xy_m:
+        return (f"the goal is {distance:.2f} m from the vehicle, outside the policy's "
+                f"{limits.max_distance_xy_m} m envelope")
+    return None
 
 
 def check_stale(telemetry: Telemetry, limits: SafetyLimits, now_s: float) -> str | None:

@@ -19,11 +19,12 @@ def fake_px4() -> Iterator[Callable[..., int]]:
     """Start the scripted PX4 stand-in (its own process); returns the port it sends to."""
     processes: list[subprocess.Popen[bytes]] = []
 
-    def start(speed: float = 4.0, heartbeat_until: float | None = None,
-              odometry_hz: float = 100.0) -> int:
+    def start(speed: float = 3.0, heartbeat_until: float | None = None,
+              odometry_hz: float = 100.0, offboard_drift: float = 0.0) -> int:
         port = free_udp_port()
         args = [sys.executable, str(HERE / "runtime_fake_px4.py"), str(port), "--speed",
-                str(speed), "--odometry-hz", str(odometry_hz)]
+                str(speed), "--odometry-hz", str(odometry_hz), "--offboard-drift",
+                str(offboard_drift)]
         if heartbeat_until is not None:
             args += ["--heartbeat-until", str(heartbeat_until)]
         processes.append(subprocess.Popen(args))

@@ -4,9 +4,11 @@ Runs as its own process and speaks the docs/mavlink.md contract over UDP with py
 HEARTBEAT, SYS_STATUS, ODOMETRY at 100 Hz, the tilt DEBUG_VECT, EXTENDED_SYS_STATE, ACKs and
 PARAM_VALUE echoes. Its "physics" is kinematic: take-off climbs at 1 m/s, Hold and Offboard
 keep the position, Land descends at 0.5 m/s. It can stop sending HEARTBEAT after a vehicle
-time, which the MuJoCo emulator cannot do, to test the heartbeat-loss monitor.
+time, which the MuJoCo emulator cannot do, to test the heartbeat-loss monitor, and drift north
+at a set speed in Offboard (a runaway the runtime's envelope monitor must catch).
 
     python runtime_fake_px4.py PORT [--speed N] [--heartbeat-until T] [--odometry-hz F]
+        [--offboard-drift M_S]
 """
 
 from __future__ import annotations
@@ -28,11 +30,12 @@ class FakePx4:
     """The scripted vehicle; :meth:`step` does one pass of sending and receiving."""
 
     def __init__(self, port: int, speed: float, heartbeat_until: float,
-                 odometry_hz: float) -> None:
+                 odometry_hz: float, offboard_drift: float) -> None:
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                                source_component=1)
         self.speed, self.heartbeat_until, self.odometry_hz = speed, heartbeat_until, odometry_hz
         self.z_up, self.armed, self.mode, self.takeoff_alt = 0.0, False, HOLD, 1.25
+        self.north, self.v_north, self.drift = 0.0, 0.0, offboard_drift
         self.start = time.perf_counter()
         self.last = 0.0
         self.next_odometry = self.next_slow = 0.0
@@ -44,10 +47,15 @@ class FakePx4:
         if self.armed and self.mode == TAKEOFF:
             self.z_up = min(self.takeoff_alt, self.z_up + 1.0 * dt)
             self.mode = HOLD if self.z_up >= self.takeoff_alt else self.mode
+        elif self.armed and self.mode == OFFBOARD:
+            self.v_north = self.drift
         elif self.armed and self.mode == LAND:
             self.z_up = max(0.0, self.z_up - 0.5 * dt)
             if self.z_up <= 0.0:
                 self.armed, self.mode = False, HOLD
+        if self.mode != OFFBOARD:
+            self.v_north = 0.0
+        self.north += self.v_north * dt
         self._send(now)
         while (msg := self.conn.recv_msg()) is not None:
             self._answer(msg)
@@ -56,8 +64,9 @@ class FakePx4:
         mav, t_us = self.conn.mav, int(now * 1e6)
         if now >= self.next_odometry:
             self.next_odometry += 1.0 / self.odometry_hz
-            mav.odometry_send(t_us, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_NED, 0.0, 0.0,
-                              -self.z_up, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0, 0.0, 0.0,
+            mav.odometry_send(t_us, MAV.MAV_FRAME_LOCAL_NED, MAV.MAV_FRAME_LOCAL_NED, self.north,
+                              0.0, -self.z_up, [1.0, 0.0, 0.0, 0.0], self.v_north, 0.0, 0.0,
+                              0.0, 0.0, 0.0,
                               [math.nan] * 21, [math.nan] * 21, 0,
                               MAV.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
             mav.debug_vect_send(b"TILT", t_us, 0.0, 0.0, 0.0)
@@ -95,8 +104,10 @@ def main() -> None:
     parser.add_argument("--speed", type=float, default=1.0)
     parser.add_argument("--heartbeat-until", type=float, default=math.inf)
     parser.add_argument("--odometry-hz", type=float, default=100.0)
+    parser.add_argument("--offboard-drift", type=float, default=0.0)
     args = parser.parse_args()
-    vehicle = FakePx4(args.port, args.speed, args.heartbeat_until, args.odometry_hz)
+    vehicle = FakePx4(args.port, args.speed, args.heartbeat_until, args.odometry_hz,
+                      args.offboard_drift)
     while True:
         with contextlib.suppress(OSError):  # nobody listens yet (ICMP port unreachable)
             vehicle.step()

@@ -27,6 +27,9 @@ from atmo_deploy.runtime.sequence import FlightSequence, FlyConfig
 from atmo_deploy.vehicle import load_vehicle
 
 VEHICLE = load_vehicle(None)
+#: Vehicle seconds per wall second of the stand-in: 100 ms of vehicle time (the stale-estimate
+#: limit) must stay well above a scheduling hiccup of this shared 2-core machine.
+FAKE_SPEED = 3.0
 
 
 class FailsAfter:
@@ -75,7 +78,7 @@ def _assert_failsafe_stopped_stream(log, word: str) -> None:
 
 
 def test_heartbeat_loss_in_offboard_fails_safe_and_lands(fake_px4, tmp_path):
-    port = fake_px4(speed=4.0, heartbeat_until=8.0)  # offboard starts at about 5 s
+    port = fake_px4(speed=FAKE_SPEED, heartbeat_until=8.0)  # offboard starts at about 5 s
     report, log = _fly(port, LandingPD(VEHICLE), tmp_path,
                        limits=SafetyLimits(heartbeat_timeout_s=1.5))
     assert report.failsafe is not None and "heartbeat lost" in report.failsafe
@@ -86,24 +89,30 @@ def test_heartbeat_loss_in_offboard_fails_safe_and_lands(fake_px4, tmp_path):
 @pytest.mark.parametrize(("how", "cause"), [("nan", "bad controller output: motors"),
                                             ("raise", "controller failed: policy output")])
 def test_bad_controller_output_fails_safe_without_sending_it(fake_px4, tmp_path, how, cause):
-    port = fake_px4(speed=4.0)
+    port = fake_px4(speed=FAKE_SPEED)
     report, log = _fly(port, FailsAfter(10, how), tmp_path)
-    assert report.failsafe is not None and report.failsafe.startswith(cause)
+    assert report.failsafe is not None and report.failsafe.startswith(cause), report.failsafe
     assert report.ticks == 9 and report.landed_by == "failsafe"
     _assert_failsafe_stopped_stream(log, cause)
     assert np.all(np.isfinite(log.arrays(TOPICS.actuator_motors_in, "control")[:, :4]))
 
 
 def test_leaving_the_envelope_fails_safe(fake_px4, tmp_path):
-    port = fake_px4(speed=4.0)
-    report, log = _fly(port, LandingPD(VEHICLE), tmp_path, goal_xy_enu=(1.6, 0.0))
-    assert report.failsafe == "envelope: 1.60 m from the goal (limit 1.5 m)"
-    assert report.ticks == 0  # caught before the controller ran
+    port = fake_px4(speed=FAKE_SPEED, offboard_drift=2.5)  # runs away north in offboard
+    report, log = _fly(port, LandingPD(VEHICLE), tmp_path)
+    assert report.failsafe == "envelope: speed 2.50 m/s (limit 2.0 m/s)"
+    assert report.ticks <= 2  # caught at the first ticks of the runaway
     _assert_failsafe_stopped_stream(log, "envelope")
 
 
+def test_a_goal_outside_the_envelope_is_refused_before_arming(fake_px4, tmp_path):
+    port = fake_px4(speed=FAKE_SPEED)
+    with pytest.raises(AtmoError, match=r"refusing to arm: the goal is 1.60 m from the vehicle"):
+        _fly(port, LandingPD(VEHICLE), tmp_path, goal_xy_enu=(1.6, 0.0))
+
+
 def test_slow_odometry_is_refused_before_arming(fake_px4, tmp_path):
-    port = fake_px4(speed=4.0, odometry_hz=30.0)
+    port = fake_px4(speed=FAKE_SPEED, odometry_hz=30.0)
     refusal = r"refusing to arm: ODOMETRY arrives at [23]\d\.\d Hz of vehicle time"
     with pytest.raises(AtmoError, match=refusal):
         _fly(port, LandingPD(VEHICLE), tmp_path)
