@@ -23,7 +23,7 @@ from runtime_helpers import POLICY_DIR
 from atmo_deploy.flightlog import TOPICS, read_flight_log
 
 POLICY = POLICY_DIR / "policy.onnx"
-SPEED = 4.0
+SPEED = 2.0  # vehicle s per wall s: 100 ms of vehicle time = 50 ms wall of margin
 #: The hand-over happens about 7.2 s after the emulator starts (estimate ready, 1 s of
 #: telemetry, arm, 4 s take-off to 1.25 m, 1.2 s of stream); the policy lands about 3 s later.
 CUT_START_S, CUT_END_S = 8.0, 11.0
