@@ -7,7 +7,8 @@ lives on the 15-dimensional error state ``[dp, dv, dtheta (body), dba, dbg]`` he
 
 Mocap arrives ``latency`` after it was taken, so, like PX4's EKF2, the filter runs on a delayed
 time horizon: IMU samples are buffered, the filter is propagated up to a measurement's sample
-time when it arrives and updated there, and the published estimate is the filter state carried
+time when it arrives (strapdown per sample, one covariance prediction for the interval) and
+updated there, and the published estimate is the filter state carried
 forward to the newest IMU sample by strapdown integration over the buffered samples (the
 output predictor), recomputed after every update.
 """
@@ -36,7 +37,6 @@ _H[0:3, 0:3] = np.eye(3)
 _H[3:6, 6:9] = np.eye(3)
 _ZEROS6 = np.zeros((6, 1))
 _IDENTITY3 = np.eye(3)
-_IDENTITY15 = np.eye(15)
 
 #: Longest the filter horizon may lag the newest IMU sample (s); older samples are fused blind.
 MAX_HORIZON_LAG_S = 0.1
@@ -126,6 +126,7 @@ class PoseEkf:
             [1e-8] * 3 + [(n.accel_sigma * scale) ** 2] * 3 + [(n.gyro_sigma * scale) ** 2] * 3
             + [(n.accel_bias_walk * scale) ** 2] * 3 + [(n.gyro_bias_walk * scale) ** 2] * 3)
         self._state: NavState | None = None
+        self._jacobian = np.eye(15)  # blocks rewritten at every prediction
         self._output: NavState | None = None
         self._buffer: deque[ImuSample] = deque()
         self._last_gyro = np.zeros(3)
@@ -144,8 +145,10 @@ class PoseEkf:
         if self._state is None:
             return
         self._buffer.append(sample)
+        stale = []
         while self._buffer and sample.time_s - self._buffer[0].time_s > MAX_HORIZON_LAG_S:
-            self._predict(self._buffer.popleft())
+            stale.append(self._buffer.popleft())
+        self._advance_horizon(stale)
         _strapdown(self._output, sample, self._gravity)
 
     def add_mocap(self, sample: MocapSample) -> None:
@@ -155,8 +158,10 @@ class PoseEkf:
             return
         if sample.time_s < self._state.time_s:
             return
+        due = []
         while self._buffer and self._buffer[0].time_s <= sample.time_s + 1e-9:
-            self._predict(self._buffer.popleft())
+            due.append(self._buffer.popleft())
+        self._advance_horizon(due)
         self._update(sample)
         self._rebuild_output()
 
@@ -199,15 +204,27 @@ class PoseEkf:
         self._last_update_s = sample.time_s
         self._reset_counter += 1
 
-    def _predict(self, sample: ImuSample) -> None:
+    def _advance_horizon(self, samples: list[ImuSample]) -> None:
+        """Carry the filter state through ``samples``: strapdown per sample, and one covariance
+        prediction over the whole interval with the mean rate and specific force (as EKF2
+        down-samples the IMU for its covariance prediction)."""
+        if not samples:
+            return
         state = self._state
-        dt = sample.time_s - state.time_s
+        start_s = state.time_s
+        rotation = rotation_matrix(state.quat)
+        accel = np.zeros(3)
+        gyro = np.zeros(3)
+        for sample in samples:
+            accel += sample.accel_flu
+            gyro += sample.gyro_flu
+            _strapdown(state, sample, self._gravity)
+        dt = state.time_s - start_s
         if dt <= 0.0:
             return
-        rotation = rotation_matrix(state.quat)
-        accel = sample.accel_flu - state.accel_bias
-        gyro = sample.gyro_flu - state.gyro_bias
-        jacobian = _IDENTITY15.copy()
+        accel = accel / len(samples) - state.accel_bias
+        gyro = gyro / len(samples) - state.gyro_bias
+        jacobian = self._jacobian
         jacobian[0:3, 3:6] = _IDENTITY3 * dt
         jacobian[3:6, 6:9] = -rotation @ _skew(accel) * dt
         jacobian[3:6, 9:12] = -rotation * dt
@@ -216,7 +233,6 @@ class PoseEkf:
         self._filter.F = jacobian
         self._filter.Q = self._process_noise * dt
         self._filter.predict()
-        _strapdown(state, sample, self._gravity)
 
     def _update(self, sample: MocapSample) -> None:
         state = self._state

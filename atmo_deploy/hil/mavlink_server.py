@@ -183,6 +183,7 @@ class MavlinkServer:
         self._step_us = emulator.physics.dt_us
         self._ned_cache: tuple[int, dict[str, np.ndarray]] | None = None
         self._blocked = False
+        self._next_stream_us = 0
 
     # ----------------------------------------------------------------- I/O
     def close(self) -> None:
@@ -205,18 +206,28 @@ class MavlinkServer:
         now_us = emulator.time_us
         for data, address in self._incoming.due(now_us):
             self._handle_packet(emulator, data, address)
-        self._flush_messages(emulator)
-        for msg_id, stream in self._streams.items():
-            if stream.interval_us > 0 and now_us >= stream.next_us:
-                message = self._senders[msg_id](emulator)
-                if message is not None:
-                    self._send(emulator, message)
-                stream.next_us = max(stream.next_us + stream.interval_us, now_us + 1)
+        if emulator.commander.messages or emulator.commander.events:
+            self._flush_messages(emulator)
+        if now_us >= self._next_stream_us:
+            self._send_streams(emulator, now_us)
         if emulator.commander.home_changed:
             emulator.commander.home_changed = False
             self._send_now(emulator, mavlink2.MAVLINK_MSG_ID_HOME_POSITION)
         for data in self._outgoing.due(now_us):
             self._transmit(data)
+
+    def _send_streams(self, emulator: Emulator, now_us: int) -> None:
+        next_us = None
+        for msg_id, stream in self._streams.items():
+            if stream.interval_us <= 0:
+                continue
+            if now_us >= stream.next_us:
+                message = self._senders[msg_id](emulator)
+                if message is not None:
+                    self._send(emulator, message)
+                stream.next_us = max(stream.next_us + stream.interval_us, now_us + 1)
+            next_us = stream.next_us if next_us is None else min(next_us, stream.next_us)
+        self._next_stream_us = now_us + 1_000_000 if next_us is None else next_us
 
     def _receive(self, emulator: Emulator) -> None:
         for _ in range(MAX_PACKETS_PER_STEP):
@@ -390,6 +401,7 @@ class MavlinkServer:
         else:
             steps = max(1, math.ceil(interval_us / self._step_us - 1e-9))
             stream.interval_us = steps * self._step_us
+        self._next_stream_us = 0
         return ACCEPTED
 
     def _param(self, emulator: Emulator, message: mavlink2.MAVLink_message) -> None:

@@ -72,18 +72,27 @@ class Imu:
         self._rng = rng
         self.gyro_bias = rng.normal(0.0, noise.gyro_bias_sigma * scale, 3)
         self.accel_bias = rng.normal(0.0, noise.accel_bias_sigma * scale, 3)
+        self._sigmas = scale * np.repeat([noise.gyro_bias_walk, noise.accel_bias_walk,
+                                          noise.gyro_sigma, noise.accel_sigma], 3)
+        self._walk_dt = -1.0
+        self._walk_scale = np.ones(12)
 
     def sample(self, time_s: float, dt: float, gyro_flu: np.ndarray,
                accel_flu: np.ndarray) -> ImuSample:
         """Measure the true rate (rad/s, FLU) and specific force (m/s^2, FLU); ``dt`` (s) is
         the time since the previous sample (for the bias walk)."""
-        n, s, rng = self._noise, self._scale, self._rng
-        root = math.sqrt(dt)
-        self.gyro_bias = self.gyro_bias + rng.normal(0.0, n.gyro_bias_walk * s * root, 3)
-        self.accel_bias = self.accel_bias + rng.normal(0.0, n.accel_bias_walk * s * root, 3)
-        gyro = gyro_flu + self.gyro_bias + rng.normal(0.0, n.gyro_sigma * s, 3)
-        accel = accel_flu + self.accel_bias + rng.normal(0.0, n.accel_sigma * s, 3)
+        draws = self._rng.standard_normal(12) * (self._sigmas * self._sigma_scale(dt))
+        self.gyro_bias = self.gyro_bias + draws[0:3]
+        self.accel_bias = self.accel_bias + draws[3:6]
+        gyro = gyro_flu + self.gyro_bias + draws[6:9]
+        accel = accel_flu + self.accel_bias + draws[9:12]
         return ImuSample(time_s, gyro, accel)
+
+    def _sigma_scale(self, dt: float) -> np.ndarray:
+        if dt != self._walk_dt:
+            self._walk_dt = dt
+            self._walk_scale = np.repeat([math.sqrt(dt), math.sqrt(dt), 1.0, 1.0], 3)
+        return self._walk_scale
 
 
 class Mocap:
