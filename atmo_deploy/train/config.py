@@ -111,16 +111,20 @@ class RewardConfig:
     """dt * wheel contact within the acceptance radius (0.4 m)."""
     gate_contact_on_touchdown_tilt: bool = True
     """Departure: scale the contact term by the touchdown-tilt gate, so landing early never pays."""
-    touchdown_bonus: float = 5.0
+    touchdown_bonus: float = 8.0
     """Departure: one-shot bonus at the first wheel contact within the acceptance radius, times
     the tilt gate and the speed gate."""
-    touchdown_tilt_low: float = math.radians(45.0)
+    touchdown_centering: float = 0.5
+    """Fraction of the bonus lost at the edge of the acceptance radius (linear in distance)."""
+    no_touchdown: float = -2.0
+    """Departure: penalty when the episode times out before any wheel contact (no dt)."""
+    touchdown_tilt_low: float = math.radians(50.0)
     """Tilt gate: 0 at or below this touchdown tilt (rad)."""
-    touchdown_tilt_high: float = math.radians(75.0)
+    touchdown_tilt_high: float = math.radians(80.0)
     """Tilt gate: 1 at or above this touchdown tilt (rad)."""
-    touchdown_speed_good: float = 0.5
+    touchdown_speed_good: float = 0.4
     """Speed gate: 1 at or below this touchdown vertical speed (m/s)."""
-    touchdown_speed_bad: float = 1.0
+    touchdown_speed_bad: float = 0.9
     """Speed gate: 0 at or above this touchdown vertical speed (m/s)."""
 
 

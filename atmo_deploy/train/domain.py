@@ -1,10 +1,10 @@
 """Domain randomisation ranges and their sampling.
 
 The ranges come from ``randomization.yaml`` (written by ``atmo-sysid``, read by
-:mod:`atmo_deploy.sysid.randomization`) or from the paper's defaults around a vehicle:
-c_T and c_M +/-20 %, tilt rate limit +/-20 %, T_m U(0.10, 0.20) s, latency fixed at the
-vehicle's ``observation_delay``. Each environment draws one value of each per episode
-(optionally c_T and c_M per rotor).
+:mod:`atmo_deploy.sysid.randomization`) or from that module's defaults around a vehicle
+(the paper's c_T and c_M +/-20 %, tilt rate limit +/-20 %, T_m U(0.10, 0.20) s, and a latency
+range of 0-40 ms around the vehicle's 20 ms). Each environment draws one value of each per
+episode (optionally c_T and c_M per rotor); the latency is rounded to whole control steps.
 """
 
 from __future__ import annotations
@@ -58,21 +58,11 @@ class DomainRanges:
                        "high": getattr(self, name).high} for name in PARAMETERS}
 
 
-def _around(nominal: float, fraction: float) -> ParameterRange:
-    return ParameterRange(nominal, nominal * (1.0 - fraction), nominal * (1.0 + fraction))
-
-
 def default_ranges(vehicle: Vehicle) -> DomainRanges:
-    """The paper's randomisation around ``vehicle``."""
-    return DomainRanges(
-        thrust_coefficient=_around(float(np.mean(vehicle.rotors.thrust_coefficient)), 0.2),
-        moment_coefficient=_around(float(np.mean(vehicle.rotors.moment_coefficient)), 0.2),
-        motor_time_constant=ParameterRange(vehicle.rotors.time_constant, 0.10, 0.20),
-        observation_delay=ParameterRange(vehicle.delays.observation_delay,
-                                         vehicle.delays.observation_delay,
-                                         vehicle.delays.observation_delay),
-        tilt_rate_limit=_around(vehicle.tilt.rate_limit, 0.2),
-    )
+    """The default randomisation around ``vehicle`` (``atmo-sysid``'s paper defaults)."""
+    from atmo_deploy.sysid.randomization import default_randomization
+
+    return ranges_from_randomization(default_randomization(vehicle))
 
 
 def _field(entry: Any, key: str) -> float:

@@ -331,7 +331,7 @@ class AtmoEnv:
             touchdown_tilt_rad=self.touchdown_tilt.copy(),
             touchdown_speed=self.touchdown_speed.copy(),
             touchdown_distance=self.touchdown_distance.copy(),
-            contact_force_change=force_change, died=terminated,
+            contact_force_change=force_change, died=terminated, timed_out=truncated,
         )
         reward, terms = compute_rewards(inputs, self.reward_config)
         reward = np.where(finite, reward, self.reward_config.died)

@@ -173,6 +173,22 @@ def _episodes(env: AtmoEnv, spec: EvalSpec, vehicle: Vehicle) -> Any:
     return episodes
 
 
+def mean_step_reward(policy: Any, vehicle: Vehicle, env_config: EnvConfig,
+                     reward_config: RewardConfig, ranges: DomainRanges, steps: int,
+                     seed: int = 0) -> float:
+    """Mean reward per environment step of the deterministic ``policy`` on the training task
+    (episodes reset as in training), over ``steps`` control steps of ``env_config.num_envs``."""
+    run = as_policy_fn(policy)
+    env = AtmoEnv(vehicle, env_config, reward_config, ranges, seed=seed)
+    obs, _ = env.observations()
+    total = 0.0
+    for _ in range(steps):
+        step = env.step(run(obs))
+        total += float(step.reward.mean())
+        obs = step.policy_obs
+    return total / steps
+
+
 def evaluate(policy: Any, vehicle: Vehicle, spec: EvalSpec, env_config: EnvConfig | None = None,
              ranges: DomainRanges | None = None) -> EvalResult:
     """Run ``spec.episodes`` deterministic episodes of ``policy`` on ``vehicle``.

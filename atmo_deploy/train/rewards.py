@@ -41,6 +41,7 @@ class RewardInputs:
         touchdown_distance: horizontal distance to the goal at the first wheel contact (m).
         contact_force_change: sum over contact blocks of |F_t - F_{t-1}| (N).
         died: the episode terminated early in this step.
+        timed_out: the episode reached its time limit in this step.
     """
 
     dt: float
@@ -61,6 +62,7 @@ class RewardInputs:
     touchdown_distance: np.ndarray
     contact_force_change: np.ndarray
     died: np.ndarray
+    timed_out: np.ndarray
 
 
 def lin_vel(x: RewardInputs, cfg: RewardConfig) -> np.ndarray:
@@ -144,10 +146,18 @@ def contact_in_acceptance(x: RewardInputs, cfg: RewardConfig) -> np.ndarray:
 
 
 def touchdown_bonus(x: RewardInputs, cfg: RewardConfig) -> np.ndarray:
-    """At the first wheel contact within the radius: tilt gate * speed gate (no dt)."""
+    """At the first wheel contact within the radius: tilt gate * speed gate * centring, where
+    centring falls linearly from 1 at the goal to 1 - ``touchdown_centering`` at the radius
+    (no dt)."""
     inside = x.touchdown_now & (x.touchdown_distance < SUCCESS_RADIUS_M)
-    return inside * touchdown_tilt_gate(x.touchdown_tilt_rad, cfg) * touchdown_speed_gate(
-        x.touchdown_speed, cfg)
+    centring = 1.0 - cfg.touchdown_centering * x.touchdown_distance / SUCCESS_RADIUS_M
+    return inside * centring * touchdown_tilt_gate(x.touchdown_tilt_rad, cfg) \
+        * touchdown_speed_gate(x.touchdown_speed, cfg)
+
+
+def no_touchdown(x: RewardInputs, cfg: RewardConfig) -> np.ndarray:
+    """1 when the time limit comes before any wheel has touched the ground (no dt)."""
+    return (x.timed_out & ~x.first_contact).astype(float)
 
 
 TERMS: dict[str, Callable[[RewardInputs, RewardConfig], np.ndarray]] = {
@@ -164,6 +174,7 @@ TERMS: dict[str, Callable[[RewardInputs, RewardConfig], np.ndarray]] = {
     "tilt": tilt,
     "contact_in_acceptance": contact_in_acceptance,
     "touchdown_bonus": touchdown_bonus,
+    "no_touchdown": no_touchdown,
 }
 
 

@@ -9,7 +9,8 @@ clock and keep the best policy)::
 
 Outputs in the run directory: ``config.yaml`` (the full config), ``metrics.csv`` (one row per
 update: throughput, losses, reward terms, training-episode statistics), ``curve.csv``
-(deterministic success and touchdown tilt against wall time), ``checkpoint.pt`` (resumable) and
+(deterministic success and touchdown tilt against wall time) with ``curve.png``,
+``checkpoint.pt`` (resumable) and
 the exported bundle of the best evaluated policy in ``policy/``.
 """
 
@@ -33,6 +34,7 @@ from atmo_deploy.train.env import AtmoEnv, Step
 from atmo_deploy.train.evaluate import EvalSpec, evaluate
 from atmo_deploy.train.export import bundle_metadata, export_bundle
 from atmo_deploy.train.ppo import DeterministicPolicy, RslVecEnv, build_ppo
+from atmo_deploy.train.report import plot_curves, read_curve
 from atmo_deploy.vehicle import Vehicle
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -214,6 +216,7 @@ def _export_best(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: Trai
         writer = csv.DictWriter(f, fieldnames=list(CURVE_FIELDS))
         writer.writeheader()
         writer.writerows(state["curve"])
+    plot_curves({f"seed {seed}": read_curve(out / "curve.csv")}, out / "curve.png")
     metadata = bundle_metadata(
         vehicle.simulation.control_period, config.env.tilt_rate_min,
         vehicle=vehicle.to_dict(),

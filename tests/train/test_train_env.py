@@ -65,7 +65,7 @@ def test_shapes_and_finite_values_under_random_actions():
 
 def test_delay_line_state_is_one_step_old_history_is_current():
     env = make_env(2, observation_noise=False, randomize=False)
-    assert np.all(env.spec.domain.delay_steps == 1)  # 0.02 s at 50 Hz
+    assert np.all(env.spec.domain.delay_steps == 1)  # nominal 0.02 s at 50 Hz
     level_start(env)
     action = hover_action(env)
     critic_before = env.observations()[1].copy()
@@ -176,7 +176,9 @@ def test_domain_sampling_respects_the_paper_ranges():
     assert np.mean(d.motor_time_constant) == pytest.approx(0.15, abs=0.005)
     rate = math.pi / 8
     assert 0.8 * rate <= d.tilt_rate_limit.min() and d.tilt_rate_limit.max() <= 1.2 * rate
-    assert np.all(d.delay_steps == 1)
+    # Latency U(0, 0.04) s rounded to 20 ms steps: 0, 1, 2 with probabilities 1/4, 1/2, 1/4.
+    counts = np.bincount(d.delay_steps, minlength=3) / d.delay_steps.size
+    np.testing.assert_allclose(counts, [0.25, 0.5, 0.25], atol=0.03)
     per_rotor = sample_domain(rng, RANGES, VEHICLE, 100, per_rotor=True, control_period=0.02,
                               max_delay_steps=3)
     assert not np.allclose(per_rotor.thrust_coefficient[:, 0], per_rotor.thrust_coefficient[:, 1])

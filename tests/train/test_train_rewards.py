@@ -31,12 +31,16 @@ def inputs(**overrides):
         touchdown_distance=np.array([0.25, 0.0]),
         contact_force_change=np.array([50.0, 0.0]),
         died=np.array([False, True]),
+        timed_out=np.array([True, False]),
     )
     values.update(overrides)
     return rewards.RewardInputs(**values)
 
 
-CFG = RewardConfig()
+# Gates as hand-worked below: tilt 45 -> 75 deg, speed 0.5 -> 1.0 m/s, half the bonus lost at
+# the radius.
+CFG = RewardConfig(touchdown_tilt_low=math.radians(45.0), touchdown_tilt_high=math.radians(75.0),
+                   touchdown_speed_good=0.5, touchdown_speed_bad=1.0, touchdown_centering=0.5)
 
 
 def test_penalty_terms_hand_computed():
@@ -49,6 +53,10 @@ def test_penalty_terms_hand_computed():
     np.testing.assert_allclose(rewards.orientation(x, CFG), [DT * 0.2, 0.0])
     np.testing.assert_allclose(rewards.died(x, CFG), [0.0, 1.0])
     np.testing.assert_allclose(rewards.impulse(x, CFG), [DT * 50.0 * DT, 0.0])
+    # Env 0 timed out after touching down: no penalty; a timeout without contact: 1.
+    np.testing.assert_allclose(rewards.no_touchdown(x, CFG), [0.0, 0.0])
+    hovering = inputs(first_contact=np.array([False, False]))
+    np.testing.assert_allclose(rewards.no_touchdown(hovering, CFG), [1.0, 0.0])
 
 
 def test_task_terms_hand_computed():
@@ -75,8 +83,9 @@ def test_touchdown_gates_and_gated_contact():
     np.testing.assert_allclose(rewards.contact_in_acceptance(x, CFG), [DT * 0.5, 0.0])
     ungated = RewardConfig(gate_contact_on_touchdown_tilt=False)
     np.testing.assert_allclose(rewards.contact_in_acceptance(x, ungated), [DT, 0.0])
-    # Bonus: 0.5 (tilt) * 0.5 (speed 0.75 m/s), only at the touchdown step.
-    np.testing.assert_allclose(rewards.touchdown_bonus(x, CFG), [0.25, 0.0])
+    # Bonus: 0.5 (tilt) * 0.5 (speed 0.75 m/s) * (1 - 0.5 * 0.25 / 0.4) (centring), only at
+    # the touchdown step.
+    np.testing.assert_allclose(rewards.touchdown_bonus(x, CFG), [0.25 * 0.6875, 0.0])
     later = inputs(touchdown_now=np.array([False, False]))
     np.testing.assert_allclose(rewards.touchdown_bonus(later, CFG), [0.0, 0.0])
 
@@ -86,7 +95,7 @@ def test_compute_rewards_scales_and_names_every_term():
     total, terms = rewards.compute_rewards(x, CFG)
     assert set(terms) == set(rewards.TERMS)
     assert terms["died"][1] == pytest.approx(CFG.died)
-    assert terms["touchdown_bonus"][0] == pytest.approx(CFG.touchdown_bonus * 0.25)
+    assert terms["touchdown_bonus"][0] == pytest.approx(CFG.touchdown_bonus * 0.25 * 0.6875)
     np.testing.assert_allclose(total, np.sum(list(terms.values()), axis=0))
     off = RewardConfig(touchdown_bonus=0.0)
     assert "touchdown_bonus" not in rewards.compute_rewards(x, off)[1]

@@ -1,0 +1,65 @@
+"""Smoke training through the real CLI: about a minute of PPO must clearly beat the untrained
+policy, and leave a complete run directory and an evaluable bundle."""
+
+import csv
+import dataclasses
+import json
+
+import torch
+import yaml
+
+from atmo_deploy.train import cli
+from atmo_deploy.train.config import config_from_dict
+from atmo_deploy.train.domain import default_ranges
+from atmo_deploy.train.env import AtmoEnv
+from atmo_deploy.train.evaluate import mean_step_reward
+from atmo_deploy.train.ppo import DeterministicPolicy, RslVecEnv, build_ppo
+from atmo_deploy.vehicle import load_vehicle
+
+VEHICLE = load_vehicle(None)
+RANGES = default_ranges(VEHICLE)
+ITERATIONS = 50
+SMOKE = {
+    "env": {"num_envs": 256, "nthread": 2},
+    "ppo": {"horizon": 16},
+    "run": {"max_env_steps": 256 * 16 * ITERATIONS, "max_wall_time_s": 150.0,
+            "eval_interval_s": 1000.0, "eval_episodes": 64, "final_eval_episodes": 64,
+            "checkpoint_interval": 20},
+}
+
+
+def test_smoke_training_learns_and_exports(tmp_path, capsys):
+    config = tmp_path / "smoke.yaml"
+    config.write_text(yaml.safe_dump(SMOKE))
+    run = tmp_path / "run"
+    assert cli.main(["--config", str(config), "--seed", "1", "--no-progress", "-o",
+                     str(run)]) == 0
+    rows = list(csv.DictReader((run / "metrics.csv").open()))
+    assert len(rows) == ITERATIONS  # the step budget, not the (generous) wall limit, ended it
+    # Same task, same seed, deterministic policies: the untrained actor (seed 1) vs the bundle.
+    config = config_from_dict(SMOKE)
+    env = dataclasses.replace(config.env, num_envs=128)
+    torch.manual_seed(1)
+    venv = RslVecEnv(AtmoEnv(VEHICLE, env, config.reward, RANGES, seed=1))
+    untrained = DeterministicPolicy(build_ppo(venv, config.ppo).get_policy())
+    before = mean_step_reward(untrained, VEHICLE, env, config.reward, RANGES, 150, seed=7)
+    after = mean_step_reward(str(run / "policy"), VEHICLE, env, config.reward, RANGES, 150,
+                             seed=7)
+    # Untrained: about -0.05 per step (it crashes, -2 each time); trained: clearly better.
+    assert after > before + 0.02, (before, after)
+    for name in ("config.yaml", "curve.csv", "checkpoint.pt", "policy/policy.onnx",
+                 "policy/policy.pt", "policy/policy.json"):
+        assert (run / name).exists(), name
+    meta = json.loads((run / "policy" / "policy.json").read_text())
+    assert meta["training"]["env_steps"] == 256 * 16 * len(rows)
+    assert meta["evaluation"]["episodes"] == 64
+    capsys.readouterr()
+    assert cli.main(["eval", "--policy", str(run / "policy"), "--episodes", "16", "--json",
+                     "--no-push", "--nominal"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    for key in ("episodes", "success_rate", "touchdown_tilt_deg_mean", "touchdown_speed_mean",
+                "final_distance_mean"):
+        assert key in summary
+    assert summary["episodes"] == 16 and 0.0 <= summary["success_rate"] <= 1.0
+    # A second run into the same directory must not clobber it.
+    assert cli.main(["--config", str(config), "-o", str(run)]) == 2
