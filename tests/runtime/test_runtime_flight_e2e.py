@@ -75,9 +75,15 @@ def test_nominal_landing_of_the_shipped_policy(tmp_path):
         assert log.has(topic), topic
     observations = log.arrays(TOPICS.policy, "observation")
     assert observations.shape == (report["ticks"], 69)
-    # what the policy saw is what the log's odometry says, in ENU: goal - position, z = -(-z)
-    odometry_z = log.arrays(TOPICS.vehicle_odometry, "position")[:, 2]
-    assert -observations[0, 2] == pytest.approx(-odometry_z[odometry_z < -1.0][-1], abs=0.05)
+    # What the policy saw is the logged ODOMETRY (NED) in ENU: goal (0, 0, 0) - position.
+    # A policy step and its command share the send stamp; the command names its state's stamp.
+    odometry = {m["timestamp"]: m["position"] for _, m in log.messages(TOPICS.vehicle_odometry)}
+    state_of = {m["timestamp"]: m["timestamp_sample"]
+                for _, m in log.messages(TOPICS.actuator_motors_in)}
+    steps = log.messages(TOPICS.policy)
+    for _, step in steps[::25]:
+        north, east, down = odometry[state_of[step["timestamp"]]]
+        assert np.allclose(step["observation"][:3], [-east, -north, down], atol=1e-4)
 
 
 def test_lands_with_10_percent_loss_and_10_ms_latency_both_ways(tmp_path):
