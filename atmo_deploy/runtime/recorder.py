@@ -55,8 +55,14 @@ class FlightRecorder:
         self._log.close()
 
     def link_event(self, event: LinkEvent, vehicle_now_s: float) -> None:
-        """Log one received event with log time ``vehicle_now_s`` (vehicle s)."""
+        """Log one received event with log time ``vehicle_now_s`` (vehicle s).
+
+        Vehicle messages stamped 0 are skipped: in PX4 a zero ``timestamp`` means "not set",
+        and readers such as ``atmo-sysid`` fall back to receive times when they see one.
+        """
         t_ns = _us(vehicle_now_s) * 1000
+        if getattr(event, "time_us", None) == 0:
+            return
         if isinstance(event, Odometry):
             self._log.write(TOPICS.vehicle_odometry, "px4_msgs/msg/VehicleOdometry", {
                 "timestamp": event.time_us, "timestamp_sample": event.time_us,
