@@ -171,7 +171,8 @@ def test_report_json_has_the_issue_keys(tmp_path):
 
 def test_recorder_writes_a_log_the_flightlog_reader_reads(tmp_path):
     recorder = FlightRecorder(tmp_path / "f.mcap")
-    for k in range(10):
+    recorder.link_event(_odometry(0, 0.0), 0.0)  # stamp 0 = unset in PX4: not logged
+    for k in range(1, 11):
         recorder.link_event(_odometry(k * 10_000, k * 0.01, (0.0, 0.0, -1.0)), k * 0.01)
         recorder.link_event(EscRpm(time_us=k * 10_000, rpm=np.full(4, 6000.0 + k),
                                    received_s=0.0), k * 0.01)
@@ -181,7 +182,8 @@ def test_recorder_writes_a_log_the_flightlog_reader_reads(tmp_path):
     recorder.close()
     log = read_flight_log(tmp_path / "f.mcap")
     assert np.allclose(log.arrays(TOPICS.vehicle_odometry, "position")[:, 2], -1.0)
-    assert log.arrays(TOPICS.esc_status, "esc.esc_rpm")[3, 0] == 6003
+    assert log.arrays(TOPICS.vehicle_odometry, "timestamp")[0] == 10_000
+    assert log.arrays(TOPICS.esc_status, "esc.esc_rpm")[3, 0] == 6004
     motors = log.arrays(TOPICS.actuator_motors_in, "control")
     assert np.allclose(motors[:, :4], 0.5) and np.all(np.isnan(motors[:, 4:]))
     assert np.allclose(log.arrays(TOPICS.tilt_command, "rate"), 0.25)
