@@ -84,6 +84,14 @@ def test_nominal_landing_of_the_shipped_policy(tmp_path):
     for _, step in steps[::25]:
         north, east, down = odometry[state_of[step["timestamp"]]]
         assert np.allclose(step["observation"][:3], [-east, -north, down], atol=1e-4)
+    # atmo-sysid identifies the emulator's motor time constant (0.15 s) and a latency from it
+    result = subprocess.run([sys.executable, "-m", "atmo_deploy.sysid.cli", "fit",
+                             str(tmp_path / "flight.mcap"), "-o", str(tmp_path / "sysid"),
+                             "--no-plots"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    fitted = json.loads((tmp_path / "sysid" / "sysid.json").read_text())["parameters"]
+    assert fitted["T_m"]["value"] == pytest.approx(0.15, rel=0.15)
+    assert fitted["latency"]["value"] is not None and 0.0 <= fitted["latency"]["value"] < 0.05
 
 
 def test_lands_with_10_percent_loss_and_10_ms_latency_both_ways(tmp_path):
