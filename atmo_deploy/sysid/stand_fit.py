@@ -3,6 +3,7 @@ time series where its rate allows (minimum-rate rule: median rate >= 10 / T_m)."
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,6 +32,7 @@ SETTLED_FRACTION = 0.2  # the last 20 % of each step's rows are its settled part
 MIN_STEPS = 3  # steps of at least MIN_STEP_SIZE (normalised thrust) needed for dynamics
 MIN_STEP_SIZE = 0.05
 MAX_DYNAMIC_SAMPLES = 30_000  # longer logs: the dynamic fit uses a contiguous middle part
+BLOCK_TIME_CONSTANTS = 5.0  # bootstrap blocks: steps cut into windows of 5 T_m
 MAX_MODEL_ROWS = 300_000  # longer logs: the model regression takes every k-th row
 DELAY_MAX_S = 0.1
 
@@ -174,7 +176,9 @@ def _fit_dynamics(data: StandData, order: np.ndarray, steps: StepTable, result: 
         result.warnings.append(f"{name}: dynamic fit uses rows {first}-{last} "
                                f"(t = {time[first]:.1f}-{time[last - 1]:.1f} s) of {len(time)}")
     in_window = np.flatnonzero((starts >= first) & (starts < last))
-    block = np.searchsorted(starts[in_window], np.arange(first, last), side="right") - 1
+    step_of = np.searchsorted(starts[in_window], np.arange(first, last), side="right") - 1
+    block = _blocks(time[first:last], step_of, time[starts[in_window]],
+                    BLOCK_TIME_CONSTANTS * nominal)
     # the step before the window sets the state the window starts from
     step_starts = starts[max(in_window[0] - 1, 0): in_window[-1] + 1]
     window = slice(first, last)
@@ -203,7 +207,8 @@ def _fit_dynamics(data: StandData, order: np.ndarray, steps: StepTable, result: 
                                f"({settle:.2f} s)")
     _refit_static_on_model(data, order, steps, result, chosen, v, fraction, asymmetric)
     method = (f"stand dynamic: delayed first-order lag on {signal}, exact discretisation, "
-              f"joint delay/T_m least squares, block bootstrap over {symmetric.blocks} steps")
+              f"joint delay/T_m least squares, block bootstrap over {symmetric.blocks} blocks "
+              f"(steps cut into 5 T_m windows)")
     rf_method = method.replace("joint delay/T_m", "joint delay/T_rise/T_fall")
     return [
         Estimate("T_m", symmetric.time_constant_s, "s", method, symmetric.rise_ci95,
@@ -241,18 +246,25 @@ def _refit_static_on_model(data: StandData, order: np.ndarray, steps: StepTable,
         thinned[np.flatnonzero(keep)[::stride]] = True
         keep = thinned
         result.warnings.append(f"{name}: model regression uses every {stride}th row")
-    grid = event_grid(time[starts], lag.delay_s, time[keep])
     bases = [fraction[starts]] if asymmetric else [v[starts], v[starts] ** 2]
-    lagged = np.column_stack([lagged_response(grid, b, lag.rise_s, lag.fall_s) for b in bases]
-                             + [np.ones(int(keep.sum()))])
+
+    def design(delay: float, rise: float, fall: float) -> np.ndarray:
+        grid = event_grid(time[starts], delay, time[keep])
+        return np.column_stack([lagged_response(grid, b, rise, fall) for b in bases]
+                               + [np.ones(int(keep.sum()))])
+
+    lagged = design(lag.delay_s, lag.rise_s, lag.fall_s)
     thrust = data.thrust_n[order][keep] - bias
-    block = step_of_row[keep]
+    block = _blocks(time[keep], step_of_row[keep], time[starts],
+                    BLOCK_TIME_CONSTANTS * max(lag.rise_s, lag.fall_s))
     coefficients, replicates = linear_block_bootstrap(lagged, thrust, block)
+    replicates += _lag_uncertainty(design, lag, thrust, coefficients, asymmetric)
     n_blocks = len(np.unique(block))
     fitted = lagged @ coefficients
     r2 = r_squared(thrust, fitted)
     method = ("stand dynamic model: thrust regressed on the lagged command "
-              f"({'rise/fall' if asymmetric else 'symmetric'} lag), block bootstrap over steps")
+              f"({'rise/fall' if asymmetric else 'symmetric'} lag), block bootstrap "
+              f"(5 T_m windows)")
     if asymmetric:
         c_t_reps = replicates[:, 0]
         c_t = float(coefficients[0])
@@ -273,26 +285,60 @@ def _refit_static_on_model(data: StandData, order: np.ndarray, steps: StepTable,
     if f_estimate is not None and 0.0 <= f_estimate.value <= 1.0:
         replacements["thr_mdl_fac"] = f_estimate
     if data.torque_nm is not None:
+        # torque on the same lagged basis with the same bootstrap draws: c_M is the ratio of
+        # torque to thrust at the same command, so the uncertainty of both enters the interval
         torque = data.torque_nm[order][keep]
-        modelled = (fitted - coefficients[-1])[:, None]
-        design = np.column_stack([modelled, np.ones(len(torque))])
-        slope, slope_reps = linear_block_bootstrap(design, torque, block)
-        torque_fit = design @ slope
+        torque_coefficients, torque_replicates = linear_block_bootstrap(lagged, torque, block)
+        torque_fit = lagged @ torque_coefficients
+        c_m = float(torque_coefficients[:-1].sum() / coefficients[:-1].sum())
+        c_m_reps = torque_replicates[:, :-1].sum(axis=1) / replicates[:, :-1].sum(axis=1)
         noise = float(np.std(torque - torque_fit))
-        explained = abs(slope[0]) * float(np.ptp(modelled))
+        explained = abs(c_m) * float(np.ptp(fitted))
         if explained >= TORQUE_SIGNAL_TO_NOISE * noise:
-            signed = np.sign(slope[0]) * slope_reps[:, 0]
-            low, high = sorted(abs(x) for x in percentile_interval(signed, abs(slope[0]),
-                                                                    n_blocks))
+            low, high = sorted(abs(x) for x in percentile_interval(np.sign(c_m) * c_m_reps,
+                                                                    abs(c_m), n_blocks))
             replacements["c_M"] = Estimate(
-                "c_M", abs(float(slope[0])), "m",
-                "stand dynamic model: torque = c_M x modelled thrust + bias, block bootstrap",
+                "c_M", abs(c_m), "m", "stand dynamic model: torque and thrust regressed on the "
+                "same lagged command, c_M = their ratio, block bootstrap (5 T_m windows)",
                 (low, high), len(torque), {"r2": r_squared(torque, torque_fit)}, source=name)
     result.estimates = [replacements.get(e.name, e) for e in result.estimates]
     if "c_T" in replacements:
         curve_f = replacements.get("thr_mdl_fac")
         result.curve = (c_t, curve_f.value if curve_f else result.curve[1], result.curve[2]) \
             if result.curve else None
+
+
+def _lag_uncertainty(design: Callable[[float, float, float], np.ndarray], lag: LagFit,
+                     measurement: np.ndarray, coefficients: np.ndarray,
+                     asymmetric: bool) -> np.ndarray:
+    """Per-replicate shift of the regression coefficients caused by the lag fit's own
+    uncertainty: the coefficients' sensitivity to delay and T (finite differences) times
+    the lag bootstrap deviations, so the c_T and c_M intervals include it."""
+    def solve(matrix: np.ndarray) -> np.ndarray:
+        return np.linalg.solve(matrix.T @ matrix, matrix.T @ measurement)
+
+    base = np.array([lag.delay_s, lag.rise_s, lag.fall_s])
+    deviations = np.column_stack([lag.delay_replicates - lag.delay_s,
+                                  lag.rise_replicates - lag.rise_s,
+                                  lag.fall_replicates - lag.fall_s])
+    steps = [(0, 1e-4)] + ([(1, 1e-3), (2, 1e-3)] if asymmetric else [(1, 1e-3)])
+    shift = np.zeros((len(deviations), len(coefficients)))
+    for index, h in steps:
+        perturbed = base.copy()
+        perturbed[index] += h
+        if not asymmetric and index == 1:
+            perturbed[2] = perturbed[1]
+        sensitivity = (solve(design(*perturbed)) - coefficients) / h
+        shift += deviations[:, [index]] * sensitivity[None, :]
+    return shift
+
+
+def _blocks(time: np.ndarray, step: np.ndarray, step_start_s: np.ndarray,
+            length_s: float) -> np.ndarray:
+    """Bootstrap blocks: each step cut into windows of ``length_s`` (ids 0, 1, 2, ...)."""
+    within = np.floor((time - step_start_s[step]) / length_s).astype(np.int64)
+    keys = step.astype(np.int64) * (int(within.max()) + 1) + within
+    return np.unique(keys, return_inverse=True)[1]
 
 
 def _dynamic_window(starts: np.ndarray, rows: int) -> tuple[int, int]:
