@@ -116,6 +116,7 @@ def _cmd_serve(args: argparse.Namespace) -> int:
     stopping: list[int] = []
 
     def request_stop(signum: int, _frame: object) -> None:
+        """SIGINT/SIGTERM: finish the current step, then stop and finalise the log."""
         stopping.append(signum)
 
     signal.signal(signal.SIGINT, request_stop)

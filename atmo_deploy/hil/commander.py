@@ -199,7 +199,7 @@ class Commander:
         dt = max(dt, CONTROL_PERIOD_S)
         self._next_control_s = now_s + CONTROL_PERIOD_S
         if self.mode is FlightMode.TAKEOFF:
-            self._advance_takeoff(now_s, dt, estimate)
+            self._advance_takeoff(dt, estimate)
         elif self.mode is FlightMode.LAND:
             self._advance_landing(dt)
         if self.landed and self.mode is not FlightMode.TAKEOFF:
@@ -207,7 +207,7 @@ class Commander:
             return np.full(4, IDLE_COMMAND)
         return self.controller.compute(estimate, self._setpoint, dt, integrate=not self.landed)
 
-    def _advance_takeoff(self, now_s: float, dt: float, estimate: Estimate) -> None:
+    def _advance_takeoff(self, dt: float, estimate: Estimate) -> None:
         target = self._home_height() + self._takeoff_height
         sp = self._setpoint
         z = float(sp.position_enu[2])

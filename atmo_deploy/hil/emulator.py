@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -148,7 +149,7 @@ class Emulator:
         while self.time_us < end_us:
             self.step()
 
-    def run(self, should_stop) -> None:
+    def run(self, should_stop: Callable[[], bool]) -> None:
         """Step until ``should_stop()`` returns True."""
         while not should_stop():
             self.step()

@@ -46,6 +46,8 @@ SYSTEM_ID = 1
 COMPONENT_ID = 1
 #: A peer that sent nothing for this long (wall s) stops receiving telemetry.
 PEER_TIMEOUT_S = 10.0
+#: A client whose HEARTBEAT is older than this (wall s) is reported lost in the log.
+CLIENT_TIMEOUT_S = 3.0
 #: Packets read per physics step at most; a flood beyond it is left to the kernel.
 MAX_PACKETS_PER_STEP = 500
 FORCE_ARM_MAGIC = 21196
@@ -319,7 +321,10 @@ class MavlinkServer:
         elif kind in ("COMMAND_LONG", "COMMAND_INT"):
             self._command(emulator, message)
         elif kind == "HEARTBEAT":
-            self._clients[message.get_srcSystem()] = time.monotonic()
+            system = message.get_srcSystem()
+            if system not in self._clients:
+                emulator.commander.events.append(("client", f"system {system} connected"))
+            self._clients[system] = time.monotonic()
         elif kind.startswith("PARAM_"):
             self._param(emulator, message)
         elif kind == "TIMESYNC":
@@ -450,7 +455,14 @@ class MavlinkServer:
             })
         return self._ned_cache[1]
 
+    def _forget_silent_clients(self, emulator: Emulator) -> None:
+        now = time.monotonic()
+        for system in [s for s, seen in self._clients.items() if now - seen > CLIENT_TIMEOUT_S]:
+            del self._clients[system]
+            emulator.commander.events.append(("client", f"system {system} lost (no heartbeat)"))
+
     def _heartbeat(self, emulator: Emulator) -> mavlink2.MAVLink_message:
+        self._forget_silent_clients(emulator)
         commander = emulator.commander
         base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | \
             mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED

@@ -10,7 +10,6 @@ import mujoco
 import numpy as np
 
 from atmo_deploy.frames import (
-    flu_to_frd,
     frd_to_flu,
     ned_to_enu,
     quat_to_matrix,
@@ -135,11 +134,6 @@ class AirframePhysics:
         """True base angular velocity (rad/s, body FLU)."""
         start = self.index.root_qvel.start
         return self.data.qvel[start + 3:start + 6].copy()
-
-    @property
-    def rates_frd(self) -> np.ndarray:
-        """True base angular velocity (rad/s, body FRD)."""
-        return flu_to_frd(self.rates_flu)
 
     @property
     def tilt_rad(self) -> float:
