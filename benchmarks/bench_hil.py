@@ -74,7 +74,8 @@ def run() -> list[dict]:
          "unit": "ratio"},
         {"area": "hil", "metric": "--realtime step lateness p50",
          "value": paced.pacing.percentile_ms(50), "unit": "ms",
-         "note": f"{len(paced.pacing.lateness_s)} steps of 5 ms"},
+         "note": f"{len(paced.pacing.lateness_s)} steps of 5 ms, "
+                 f"{'SCHED_FIFO' if paced.realtime_priority else 'normal priority'}"},
         {"area": "hil", "metric": "--realtime step lateness p99",
          "value": paced.pacing.percentile_ms(99), "unit": "ms", "target": "< 1"},
         {"area": "hil", "metric": "--realtime step lateness max",

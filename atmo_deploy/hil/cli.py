@@ -138,7 +138,8 @@ def _cmd_serve(args: argparse.Namespace) -> int:
                f" wall (x{emulator.time_s / max(elapsed, 1e-9):.1f})")
     if args.realtime:
         summary += (f"; step lateness p50 {emulator.pacing.percentile_ms(50):.3f} ms,"
-                    f" p99 {emulator.pacing.percentile_ms(99):.3f} ms")
+                    f" p99 {emulator.pacing.percentile_ms(99):.3f} ms"
+                    f" ({'SCHED_FIFO' if emulator.realtime_priority else 'normal priority'})")
     if args.log:
         summary += f"; log {args.log}"
     print(summary, flush=True)

@@ -9,6 +9,7 @@ ENU, body FLU); PX4 frames appear only on the wire and in the log.
 from __future__ import annotations
 
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -75,6 +76,25 @@ class PacingStats:
 SPIN_MARGIN_S = 0.001
 
 
+#: SCHED_FIFO priority asked for with ``realtime`` (low: above normal tasks, below the kernel's).
+REALTIME_PRIORITY = 10
+
+
+def _request_realtime_priority() -> tuple[int, int] | None:
+    """Run this thread's process under SCHED_FIFO when the OS allows it (root or
+    CAP_SYS_NICE); returns the previous (policy, priority) to restore, or None if refused.
+
+    The loop sleeps between steps and spins at most :data:`SPIN_MARGIN_S` per 5 ms step, so it
+    cannot starve the machine.
+    """
+    try:
+        previous = (os.sched_getscheduler(0), os.sched_getparam(0).sched_priority)
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(REALTIME_PRIORITY))
+    except (AttributeError, OSError):
+        return None
+    return previous
+
+
 def _period_us(rate_hz: float) -> int:
     return max(1, round(1e6 / rate_hz))
 
@@ -110,6 +130,8 @@ class Emulator:
         self.server: MavlinkServer | None = None
         self.log: TruthLog | None = None
         self.pacing = PacingStats()
+        self.realtime_priority = False
+        self._previous_scheduling: tuple[int, int] | None = None
         self._wall_start = 0.0
         self._started = False
 
@@ -120,6 +142,9 @@ class Emulator:
             self.server = MavlinkServer(self, self.config.mavlink, self.config.bind)
         if self.config.log_path is not None:
             self.log = TruthLog(self.config.log_path, self.physics.vehicle)
+        if self.config.realtime:
+            self._previous_scheduling = _request_realtime_priority()
+            self.realtime_priority = self._previous_scheduling is not None
         self._wall_start = time.perf_counter()
         self._started = True
 
@@ -131,6 +156,10 @@ class Emulator:
         if self.log is not None:
             self.log.close()
             self.log = None
+        if self._previous_scheduling is not None:
+            policy, priority = self._previous_scheduling
+            os.sched_setscheduler(0, policy, os.sched_param(priority))
+            self._previous_scheduling = None
         self._started = False
 
     @property
