@@ -194,7 +194,7 @@ def _read_file(file: Path, bag_types: dict[str, str],
                     count += 1
     except (EndOfFile, RecordLengthLimitExceeded):
         if count == 0:
-            raise AtmoError(f"{file} is truncated before any complete message") from None
+            raise AtmoError(f"{file} is truncated or corrupt before any complete message") from None
         warnings.append(f"{file.name}: file ends without a footer; read {count} messages up "
                         f"to the last complete chunk (writer killed or file truncated)")
     except _CORRUPT_ERRORS as error:

@@ -89,8 +89,9 @@ def run_fit(files: list[Path], options: FitOptions) -> FitResult:
     flight_fits: list[FlightFit] = []
     inputs: list[dict[str, Any]] = []
     warnings: list[str] = []
+    quiet = not options.progress or len(kinds) < 2
     for path, kind in tqdm(kinds, desc="atmo-sysid fit", unit="file",
-                           disable=not options.progress or len(kinds) < 2):
+                           disable=True if quiet else None):  # None: only on a terminal
         if kind != "stand":
             continue
         fit = fit_stand(read_stand_csv(path), stand_settings)

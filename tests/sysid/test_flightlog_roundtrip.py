@@ -228,7 +228,7 @@ def test_corrupt_chunk_gives_one_line_error(tmp_path: Path) -> None:
         read_flight_log(path)
     assert "\n" not in str(info.value)
     path.write_bytes(bytes(data[: chunk.chunk_start_offset + 40]))
-    with pytest.raises(AtmoError, match="truncated before any complete message"):
+    with pytest.raises(AtmoError, match="truncated or corrupt before any complete message"):
         read_flight_log(path)
 
 
