@@ -100,7 +100,10 @@ def test_lands_with_10_percent_loss_and_10_ms_latency_both_ways(tmp_path):
                                 _scenario(tmp_path, telemetry=faults, commands=faults))
     assert code == 0, stdout
     _assert_landed(report, stdout)
-    assert report["state_age_ms_p50"] >= 10.0  # the extra latency is visible in the state age
+    # the faults were in effect: about 10 % of the 100 Hz ODOMETRY never arrived
+    stamps = read_flight_log(tmp_path / "flight.mcap").arrays(TOPICS.vehicle_odometry,
+                                                              "timestamp") * 1e-6
+    assert 80.0 < (len(stamps) - 1) / (stamps[-1] - stamps[0]) < 95.0
 
 
 def test_telemetry_cut_fails_safe_within_150_ms_and_the_vehicle_lands_itself(tmp_path):
