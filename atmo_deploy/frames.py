@@ -196,3 +196,14 @@ def geodetic_to_ned(lat_deg: float, lon_deg: float, alt_m: float, origin_lat_deg
     east = np.radians(lon_deg - origin_lon_deg) * EARTH_RADIUS_M * np.cos(
         np.radians(origin_lat_deg))
     return np.array([north, east, origin_alt_m - alt_m])
+
+
+def quat_enu_flu_to_ned_frd_one(q_enu_flu: ArrayLike) -> tuple[float, float, float, float]:
+    """:func:`quat_enu_flu_to_ned_frd` of a single unit quaternion, in closed form.
+
+    Same result (w >= 0) at ~1/50 of the cost, for per-sample telemetry loops:
+    q_ned_frd = q(ENU<-NED) * q * q(FRD<-FLU) = sqrt(1/2) (w + z, x + y, x - y, w - z) up to sign.
+    """
+    w, x, y, z = (float(c) for c in q_enu_flu)
+    s = np.sqrt(0.5) if w + z >= 0.0 else -np.sqrt(0.5)
+    return (s * (w + z), s * (x + y), s * (x - y), s * (w - z))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+import socket
 import statistics
 import time
 
@@ -24,14 +25,22 @@ JITTER_S = 3.0
 
 
 def _flight(speed: float, realtime: bool, duration_s: float) -> Emulator:
-    emulator = Emulator(EmulatorConfig(load_vehicle(None), speed=speed, realtime=realtime,
-                                       mavlink="udpout://127.0.0.1:9", bind="127.0.0.1:0"))
-    emulator.start()
-    emulator.run_for(0.6)
-    emulator.commander.arm(emulator.time_s, emulator.estimate, force=False)
-    emulator.commander.takeoff(math.nan, emulator.time_s, emulator.estimate)
-    emulator.run_for(duration_s - 0.6)
-    emulator.stop()
+    """Arm, take off and hover for ``duration_s`` of vehicle time; telemetry goes to a bound
+    (unread) loopback socket, as to a client that is listening."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+        sink.bind(("127.0.0.1", 0))
+        port = sink.getsockname()[1]
+        emulator = Emulator(EmulatorConfig(load_vehicle(None), speed=speed, realtime=realtime,
+                                           mavlink=f"udpout://127.0.0.1:{port}",
+                                           bind="127.0.0.1:0"))
+        emulator.start()
+        try:
+            emulator.run_for(0.6)
+            emulator.commander.arm(emulator.time_s, emulator.estimate, force=False)
+            emulator.commander.takeoff(math.nan, emulator.time_s, emulator.estimate)
+            emulator.run_for(duration_s - 0.6)
+        finally:
+            emulator.stop()
     return emulator
 
 

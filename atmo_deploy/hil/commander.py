@@ -205,7 +205,8 @@ class Commander:
         if self.landed and self.mode is not FlightMode.TAKEOFF:
             self.controller.reset_integrators()
             return np.full(4, IDLE_COMMAND)
-        return self.controller.compute(estimate, self._setpoint, dt, integrate=not self.landed)
+        return self.controller.compute(estimate, self._setpoint, dt, integrate=not self.landed,
+                                       max_speed_xy=self.params["MPC_XY_VEL_MAX"])
 
     def _advance_takeoff(self, dt: float, estimate: Estimate) -> None:
         target = self._home_height() + self._takeoff_height

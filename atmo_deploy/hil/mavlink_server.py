@@ -24,7 +24,12 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from atmo_deploy.errors import AtmoError
-from atmo_deploy.frames import enu_to_ned, flu_to_frd, ned_to_geodetic, quat_enu_flu_to_ned_frd
+from atmo_deploy.frames import (
+    enu_to_ned,
+    flu_to_frd,
+    ned_to_geodetic,
+    quat_enu_flu_to_ned_frd_one,
+)
 from atmo_deploy.hil.commander import (
     ACCEPTED,
     DENIED,
@@ -142,6 +147,8 @@ class MavlinkServer:
             raise AtmoError(f"cannot listen on udp {local[0]}:{local[1]}: "
                             f"{error.strerror}") from None
         self._sock.setblocking(False)
+        self._poller = select.poll()
+        self._poller.register(self._sock, select.POLLIN)
         self.local_address = self._sock.getsockname()
         self._mav = mavlink2.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
         self._mav.robust_parsing = True
@@ -195,8 +202,8 @@ class MavlinkServer:
     def idle(self, emulator: Emulator, seconds: float) -> None:
         """Wait up to ``seconds`` (wall) for packets and handle those that arrive."""
         try:
-            readable, _, _ = select.select([self._sock], [], [], max(seconds, 0.0))
-        except (OSError, ValueError):
+            readable = self._poller.poll(max(seconds, 0.0) * 1000.0)
+        except OSError:
             return
         if readable:
             self._receive(emulator)
@@ -232,6 +239,8 @@ class MavlinkServer:
         self._next_stream_us = now_us + 1_000_000 if next_us is None else next_us
 
     def _receive(self, emulator: Emulator) -> None:
+        if not self._poller.poll(0):
+            return
         for _ in range(MAX_PACKETS_PER_STEP):
             try:
                 data, address = self._sock.recvfrom(65535)
@@ -450,7 +459,7 @@ class MavlinkServer:
             self._ned_cache = (emulator.time_us, {
                 "position": enu_to_ned(estimate.position_enu),
                 "velocity": enu_to_ned(estimate.velocity_enu),
-                "quat": quat_enu_flu_to_ned_frd(estimate.quat_enu_flu),
+                "quat": quat_enu_flu_to_ned_frd_one(estimate.quat_enu_flu),
                 "rates": flu_to_frd(estimate.rates_flu),
             })
         return self._ned_cache[1]
@@ -543,7 +552,7 @@ class MavlinkServer:
                                                        0x1F, outputs)
 
     def _esc_status(self, emulator: Emulator) -> EscStatusMessage:
-        rpm = [round(float(r)) for r in emulator.physics.esc_rpm()]
+        rpm = [round(r) for r in emulator.physics.esc_rpm().tolist()]
         return EscStatusMessage(0, emulator.time_us, rpm, [BATTERY_VOLTAGE_V] * 4, [0.0] * 4)
 
     def _tilt(self, emulator: Emulator) -> mavlink2.MAVLink_message:

@@ -6,6 +6,8 @@ so that sensor and telemetry schedules never drift.
 
 from __future__ import annotations
 
+import math
+
 import mujoco
 import numpy as np
 
@@ -55,10 +57,13 @@ class AirframePhysics:
         self.dt_us = round(self.model.opt.timestep * 1e6)
         self.time_us = 0
         self._motors = list(self.index.motor_actuators)
+        self._motor_act = list(self.index.motor_act)
         self._nominal_gain = self.model.actuator_gainprm[self._motors, 0].copy()
+        self._inverse_thrust_coefficient = 1.0 / np.asarray(vehicle.rotors.thrust_coefficient)
         self._pushes = scenario.pushes
         self._faults = sorted(scenario.rotor_faults, key=lambda f: f.time_s)
         self._fault_index = 0
+        self._next_fault_us: float = 0
         self.efficiency = np.ones(len(self._motors))
         self.applied_motors = np.zeros(len(self._motors))
         self.applied_tilt_rate = 0.0
@@ -78,13 +83,15 @@ class AirframePhysics:
         After the call ``sensors_now`` holds the sensor readings at the start of the step
         (MuJoCo evaluates sensors before integrating) and ``sensors_before`` the previous ones.
         """
-        self._apply_faults()
+        if self.time_us >= self._next_fault_us:
+            self._apply_faults()
         data = self.data
         self.applied_motors = np.clip(motor_commands, 0.0, 1.0)
         self.applied_tilt_rate = min(max(float(tilt_rate), -1.0), 1.0)
         data.ctrl[self._motors] = self.applied_motors
         data.ctrl[self.index.tilt_actuator] = self.applied_tilt_rate
-        self._apply_pushes()
+        if self._pushes:
+            self._apply_pushes()
         mujoco.mj_step(self.model, data)
         self.sensors_before = self.sensors_now
         self.sensors_now = data.sensordata.copy()
@@ -97,6 +104,8 @@ class AirframePhysics:
             self.efficiency = np.asarray(fault.efficiency, float)
             self.model.actuator_gainprm[self._motors, 0] = self._nominal_gain * self.efficiency
             self._fault_index += 1
+        self._next_fault_us = (round(self._faults[self._fault_index].time_s * 1e6)
+                               if self._fault_index < len(self._faults) else math.inf)
 
     def _apply_pushes(self) -> None:
         wrench = self.data.xfrc_applied[self.index.base_body]
@@ -143,7 +152,7 @@ class AirframePhysics:
     @property
     def motor_state(self) -> np.ndarray:
         """Lagged normalised commands inside the motor models (PX4 order)."""
-        return np.array([self.data.act[a] for a in self.index.motor_act])
+        return self.data.act[self._motor_act]
 
     @property
     def rotor_thrust_n(self) -> np.ndarray:
@@ -152,9 +161,8 @@ class AirframePhysics:
 
     def esc_rpm(self) -> np.ndarray:
         """ESC telemetry RPM: max_rpm x sqrt(thrust / c_T) per rotor (PX4 order)."""
-        rotors = self.vehicle.rotors
-        ratio = np.maximum(self.rotor_thrust_n, 0.0) / np.asarray(rotors.thrust_coefficient)
-        return rotors.max_rpm * np.sqrt(ratio)
+        ratio = np.maximum(self.rotor_thrust_n, 0.0) * self._inverse_thrust_coefficient
+        return self.vehicle.rotors.max_rpm * np.sqrt(ratio)
 
     def wheel_contact(self) -> bool:
         """True when any wheel touches the ground."""

@@ -112,6 +112,11 @@ class PositionController:
         self._z_gains = _triple_pole(g.z_pole, self._lag)
         self._att_gains = _triple_pole(g.attitude_pole, self._lag)
         self._yaw_gains = _triple_pole(g.yaw_pole, self._lag)
+        axes = np.array([self._att_gains, self._att_gains, self._yaw_gains])  # roll, pitch, yaw
+        self._attitude_p = axes[:, 0] / axes[:, 1]  # 1/s, angle error -> rate setpoint
+        self._rate_p = axes[:, 1]  # 1/s, rate error -> angular acceleration
+        self._effort_feedback = axes[:, 2]  # produced torque feedback (K2)
+        self._gravity_vector = np.array([0.0, 0.0, self._gravity])
         self.hover_command = self.collective_to_command(self._mass * self._gravity)
         """Mean motor command (normalised) of a level hover."""
         self._motor_estimate = np.zeros(self._allocation.shape[1])
@@ -134,23 +139,24 @@ class PositionController:
         self._motor_estimate += (np.asarray(commands) - self._motor_estimate) * alpha
 
     def compute(self, estimate: Estimate, setpoint: PositionSetpoint, dt: float,
-                integrate: bool) -> np.ndarray:
+                integrate: bool, max_speed_xy: float) -> np.ndarray:
         """Motor commands in [0, 1] (PX4 order) for the next ``dt`` seconds.
 
-        ``integrate`` enables the integrators (off while landed, as PX4 does).
+        ``integrate`` enables the integrators (off while landed, as PX4 does);
+        ``max_speed_xy`` (m/s) limits the horizontal velocity setpoint (MPC_XY_VEL_MAX).
         """
         g = self._gains
         rotation = rotation_matrix(estimate.quat_enu_flu)
         produced = self._allocation @ self._motor_estimate
         body_z = rotation[:, 2]
-        acceleration_now = body_z * produced[0] / self._mass - np.array([0, 0, self._gravity])
+        acceleration_now = body_z * (produced[0] / self._mass) - self._gravity_vector
 
         error = setpoint.position_enu - estimate.position_enu
         velocity_sp = setpoint.velocity_enu.copy()
         velocity_sp[0:2] += g.xy_position_p * error[0:2]
-        speed = float(np.linalg.norm(velocity_sp[0:2]))
-        if speed > 1.0:
-            velocity_sp[0:2] *= 1.0 / speed
+        speed = math.hypot(velocity_sp[0], velocity_sp[1])
+        if speed > max_speed_xy:
+            velocity_sp[0:2] *= max_speed_xy / speed
         velocity_error = velocity_sp - estimate.velocity_enu
         if integrate:
             self._velocity_integral[0:2] += velocity_error[0:2] * dt
@@ -162,9 +168,9 @@ class PositionController:
         accel_sp[2] = (k0 * error[2] + k1 * velocity_error[2] - k2 * acceleration_now[2]
                        + (1.0 + k2) * setpoint.acceleration_enu[2]
                        + g.z_integral * self._z_integral)
-        accel_sp[2] = float(np.clip(accel_sp[2], -g.max_acceleration_z, g.max_acceleration_z))
-        thrust_vector = self._mass * (accel_sp + np.array([0.0, 0.0, self._gravity]))
-        horizontal = float(np.linalg.norm(thrust_vector[0:2]))
+        accel_sp[2] = min(max(accel_sp[2], -g.max_acceleration_z), g.max_acceleration_z)
+        thrust_vector = self._mass * (accel_sp + self._gravity_vector)
+        horizontal = math.hypot(thrust_vector[0], thrust_vector[1])
         max_horizontal = thrust_vector[2] * math.tan(g.max_tilt_rad)
         if horizontal > max_horizontal > 0.0:
             thrust_vector[0:2] *= max_horizontal / horizontal
@@ -182,15 +188,14 @@ class PositionController:
         error_quat = multiply(conjugate(q), quat_sp)
         angle_error = 2.0 * math.copysign(1.0, error_quat[0]) * error_quat[1:4]
         rates = estimate.rates_flu
-        gains = np.array([self._att_gains, self._att_gains, self._yaw_gains])
-        k0, k1, k2 = gains[:, 0], gains[:, 1], gains[:, 2]
-        rate_sp = k0 / k1 * angle_error
-        rate_error = rate_sp - rates
+        rate_error = self._attitude_p * angle_error - rates
         if integrate:
             self._rate_integral += rate_error * dt
-        angular_accel = k1 * (rate_error + self._gains.attitude_integral * self._rate_integral)
+        angular_accel = self._rate_p * (rate_error
+                                        + self._gains.attitude_integral * self._rate_integral)
         inertia = self._inertia
-        return inertia @ angular_accel - k2 * produced + cross(rates, inertia @ rates)
+        return (inertia @ angular_accel - self._effort_feedback * produced
+                + cross(rates, inertia @ rates))
 
 
 def _attitude_from_thrust(thrust_enu: np.ndarray, yaw_rad: float) -> np.ndarray:

@@ -24,7 +24,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from atmo_deploy.flightlog import TOPICS, FlightLogWriter
-from atmo_deploy.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd
+from atmo_deploy.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd_one
 from atmo_deploy.hil.ekf import Estimate
 from atmo_deploy.hil.sensors import ImuSample
 from atmo_deploy.vehicle import NUM_ROTORS, Vehicle
@@ -50,7 +50,7 @@ def _odometry_fields(time_us: int, position_enu: np.ndarray, quat_enu_flu: np.nd
         "timestamp": time_us, "timestamp_sample": time_us, "pose_frame": 1,
         "velocity_frame": 1,
         "position": list(enu_to_ned(position_enu)),
-        "q": list(quat_enu_flu_to_ned_frd(quat_enu_flu)),
+        "q": list(quat_enu_flu_to_ned_frd_one(quat_enu_flu)),
         "velocity": list(enu_to_ned(velocity_enu)),
         "angular_velocity": list(flu_to_frd(rates_flu)),
         "position_variance": [0.0] * 3, "orientation_variance": [0.0] * 3,
