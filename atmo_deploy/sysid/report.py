@@ -84,12 +84,17 @@ def loop_delay(combined: Combined) -> tuple[Estimate | None, str]:
     """End-to-end delay for vehicle.yaml: observation latency + actuation latency.
 
     A delay anywhere in the feedback loop acts on a policy like an observation delay, so the
-    parts that were measured are added; the note says which.
+    measured parts are added. Without a measured observation latency (stand data only) the
+    base vehicle's end-to-end value is kept: a motor's dead time alone would understate it.
     """
-    parts = [combined.parameters[n] for n in ("observation_latency", "latency")
-             if combined.parameters[n].value is not None]
-    if not parts:
-        return None, "observation_delay kept from the base vehicle (no latency identified)"
+    observation = combined.parameters["observation_latency"]
+    actuation = combined.parameters["latency"]
+    if observation.value is None:
+        kept = "observation_delay kept from the base vehicle (no observation latency measured"
+        if actuation.value is not None:
+            kept += f"; actuation latency {actuation.value:.4g} s is in sysid.json"
+        return None, kept + ")"
+    parts = [p for p in (observation, actuation) if p.value is not None]
     value = sum(p.value for p in parts if p.value is not None)
     low = sum(p.ci95[0] for p in parts if p.ci95)
     high = sum(p.ci95[1] for p in parts if p.ci95)

@@ -44,8 +44,9 @@ def test_fit_sample_log_writes_all_outputs(tmp_path: Path) -> None:
     assert vehicle.rotors.thrust_coefficient[0] == pytest.approx(c_t["value"], rel=1e-5)
     assert vehicle.rotors.time_constant == pytest.approx(
         document["parameters"]["T_m"]["value"], rel=1e-5)
-    assert vehicle.delays.observation_delay == pytest.approx(
-        document["parameters"]["latency"]["value"], rel=1e-5)
+    # a stand alone measures the motor's dead time, not the loop: the base 20 ms is kept
+    assert vehicle.delays.observation_delay == pytest.approx(0.02)
+    assert "kept from the base vehicle" in document["vehicle_yaml"][0]
     assert vehicle.total_mass == pytest.approx(load_vehicle(None).total_mass)
     ranges = load_randomization(out / "randomization.yaml")
     assert ranges["thrust_coefficient"].low < c_t["value"] < ranges["thrust_coefficient"].high
