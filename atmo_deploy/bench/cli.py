@@ -19,6 +19,7 @@ from atmo_deploy.bench.figures import compare_figure, heatmap_figure
 from atmo_deploy.bench.grid import CONDITIONS, parse_grid
 from atmo_deploy.bench.results import ResultRow, read_csv, summarize, write_csv, write_json
 from atmo_deploy.bench.runners import (
+    MODEL_BASED,
     BenchConditions,
     Pushes,
     iter_runs,
@@ -27,8 +28,6 @@ from atmo_deploy.bench.runners import (
 )
 from atmo_deploy.errors import AtmoError, run_cli
 from atmo_deploy.vehicle import load_vehicle
-
-MODEL_BASED = ("mpc",)
 
 
 def _conditions(args: argparse.Namespace) -> list[str]:

@@ -99,16 +99,12 @@ def _thrust_coefficient(vehicle: Vehicle) -> float:
     return float(np.mean(vehicle.rotors.thrust_coefficient))
 
 
-ControllerFactory = Callable[[Vehicle], object]
+MODEL_BASED = ("mpc",)
 
 
-def controller_factory(name: str) -> ControllerFactory:
-    """The constructor of a model-based controller by name (``mpc``)."""
-    if name == "mpc":
-        from atmo_deploy.mpc import MPCController
-
-        return MPCController
-    raise AtmoError(f"unknown controller {name!r}; use rl (with --policy) or mpc")
+def _check_model_based(name: str) -> None:
+    if name not in MODEL_BASED:
+        raise AtmoError(f"unknown controller {name!r}; use rl (with --policy) or mpc")
 
 
 @dataclass(frozen=True)
@@ -129,7 +125,9 @@ def _fly(task: _EpisodeTask) -> LandingOutcome:
 
     controller = _WORKER_CONTROLLERS.get(task.controller)
     if controller is None:
-        controller = controller_factory(task.controller)(task.vehicle)
+        from atmo_deploy.runtime.controllers import make_controller
+
+        controller = make_controller(task.controller, None, task.vehicle)
         _WORKER_CONTROLLERS[task.controller] = controller
     result = fly_episode(
         controller, task.vehicle,
@@ -189,7 +187,7 @@ def run_controller_grid(name: str, vehicle: Vehicle, pushes: Pushes, condition: 
                         ray_address: str | None = None,
                         progress: Callable[[int], None] = lambda _: None) -> list[ResultRow]:
     """All ``pushes`` for a model-based controller; one episode per push."""
-    controller_factory(name)  # fail early on an unknown name
+    _check_model_based(name)
     forces = push_forces_body(*pushes, _thrust_coefficient(vehicle))
     tasks = [_EpisodeTask(name, vehicle, tuple(float(v) for v in force), condition, conditions,
                           seed) for force in forces]
