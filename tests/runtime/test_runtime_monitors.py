@@ -9,8 +9,11 @@ from __future__ import annotations
 
 import json
 import math
+import os
+import signal
 import subprocess
 import sys
+import threading
 
 import numpy as np
 import pytest
@@ -19,7 +22,7 @@ from runtime_helpers import LandingPD
 from atmo_deploy.control import Command, VehicleState
 from atmo_deploy.errors import AtmoError
 from atmo_deploy.flightlog import TOPICS, read_flight_log
-from atmo_deploy.runtime.link import MavlinkLink
+from atmo_deploy.runtime.link import FlightMode, MavlinkLink
 from atmo_deploy.runtime.recorder import FlightRecorder
 from atmo_deploy.runtime.report import FlightReport
 from atmo_deploy.runtime.safety import SafetyLimits
@@ -29,7 +32,7 @@ from atmo_deploy.vehicle import load_vehicle
 VEHICLE = load_vehicle(None)
 #: Vehicle seconds per wall second of the stand-in: 100 ms of vehicle time (the stale-estimate
 #: limit) must stay well above a scheduling hiccup of this shared 2-core machine.
-FAKE_SPEED = 3.0
+FAKE_SPEED = 2.0
 
 
 class FailsAfter:
@@ -67,14 +70,14 @@ def _fly(port: int, controller, tmp_path, **config) -> tuple[FlightReport, objec
     return report, read_flight_log(tmp_path / "flight.mcap")
 
 
-def _assert_failsafe_stopped_stream(log, word: str) -> None:
+def _assert_failsafe_stopped_stream(log, word: str, mode: str = "LAND") -> None:
     events = [(t, m) for t, m in log.messages(TOPICS.events) if m["kind"] == "failsafe"]
     assert len(events) == 1 and word in events[0][1]["detail"]
     failsafe_us = events[0][1]["timestamp"]
     sent = log.arrays(TOPICS.actuator_motors_in, "timestamp")
     assert len(sent) > 0 and np.all(sent <= failsafe_us)
     phases = [m["detail"] for _, m in log.messages(TOPICS.events) if m["kind"] == "phase"]
-    assert any(p.startswith("landing: waiting for the vehicle to land in LAND") for p in phases)
+    assert f"failsafe: commanded {mode}" in phases
 
 
 def test_heartbeat_loss_in_offboard_fails_safe_and_lands(fake_px4, tmp_path):
@@ -86,14 +89,32 @@ def test_heartbeat_loss_in_offboard_fails_safe_and_lands(fake_px4, tmp_path):
     _assert_failsafe_stopped_stream(log, "heartbeat lost")
 
 
-@pytest.mark.parametrize(("how", "cause"), [("nan", "bad controller output: motors"),
-                                            ("raise", "controller failed: policy output")])
-def test_bad_controller_output_fails_safe_without_sending_it(fake_px4, tmp_path, how, cause):
+@pytest.mark.parametrize(("how", "cause", "mode"), [
+    ("nan", "bad controller output: motors", FlightMode.LAND),
+    ("raise", "controller failed: policy output", FlightMode.HOLD),
+])
+def test_bad_controller_output_fails_safe_without_sending_it(fake_px4, tmp_path, how, cause,
+                                                             mode):
     port = fake_px4(speed=FAKE_SPEED)
-    report, log = _fly(port, FailsAfter(10, how), tmp_path)
+    report, log = _fly(port, FailsAfter(10, how), tmp_path, failsafe_mode=mode)
     assert report.failsafe is not None and report.failsafe.startswith(cause), report.failsafe
-    assert report.ticks == 9 and report.landed_by == "failsafe"
-    _assert_failsafe_stopped_stream(log, cause)
+    assert report.ticks == 9
+    # Land: the vehicle lands and the runtime disarms; Hold: it is left hovering for the pilot
+    assert report.landed_by == ("failsafe" if mode is FlightMode.LAND else None)
+    _assert_failsafe_stopped_stream(log, cause, mode.name)
+
+
+def test_sigterm_in_offboard_fails_safe_lands_and_disarms(fake_px4, tmp_path):
+    port = fake_px4(speed=FAKE_SPEED)
+    timer = threading.Timer(4.5, os.kill, (os.getpid(), signal.SIGTERM))  # offboard by then
+    timer.start()
+    try:
+        report, log = _fly(port, LandingPD(VEHICLE), tmp_path)
+    finally:
+        timer.cancel()
+    assert report.failsafe == "SIGTERM received"
+    assert report.offboard_s > 0.0 and report.landed_by == "failsafe"
+    _assert_failsafe_stopped_stream(log, "SIGTERM")
     assert np.all(np.isfinite(log.arrays(TOPICS.actuator_motors_in, "control")[:, :4]))
 
 
