@@ -189,3 +189,30 @@ def test_recorder_writes_a_log_the_flightlog_reader_reads(tmp_path):
     assert np.allclose(log.arrays(TOPICS.tilt_command, "rate"), 0.25)
     events = log.messages(TOPICS.events)
     assert events[0][1]["kind"] == "failsafe"
+
+
+def test_contact_from_the_model_geometry_height_and_vertical_speed():
+    from atmo_deploy.runtime.contact import ContactEstimator
+    from atmo_deploy.vehicle import load_vehicle
+
+    contact = ContactEstimator(load_vehicle(None))
+
+    def clearance(z: float, tilt: float, vz: float = -0.5):
+        state = VehicleState(time_s=0.0, position_enu=np.array([0.0, 0.0, z]),
+                             quat_enu_flu=np.array([1.0, 0.0, 0.0, 0.0]),
+                             velocity_enu=np.array([0.0, 0.0, vz]), rates_flu=np.zeros(3),
+                             tilt_rad=tilt)
+        return contact.clearance(state)
+
+    high = clearance(1.0, 0.0)
+    assert not high.wheel_contact and not high.base_contact
+    # level, arms at 0: the base box hangs lowest (a belly landing)
+    low_flat = clearance(0.08, 0.0)
+    assert low_flat.base_contact and not low_flat.wheel_contact
+    # arms at 90 deg the wheels reach below the base: wheel contact first
+    low_drive = clearance(0.2, math.pi / 2)
+    assert low_drive.wheel_contact and not low_drive.base_contact
+    # 4 cm above the ground: touching only when not moving vertically (resting)
+    hover = clearance(0.22, 1.05)
+    assert 0.0 < hover.wheel_m < 0.05
+    assert not hover.wheel_contact and clearance(0.22, 1.05, vz=0.0).wheel_contact
