@@ -6,6 +6,7 @@ import os
 import socket
 import time
 
+import numpy as np
 from hil_harness import HOLD_MODE, Client, decode_esc_status, running_emulator
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -82,3 +83,32 @@ def test_garbage_floods_unknown_commands_and_a_returning_client():
         finally:
             client.close()
         assert hil.process.poll() is None
+
+
+def test_latency_on_both_directions_and_a_telemetry_dropout_window(tmp_path):
+    scenario = tmp_path / "slow_link.yaml"
+    scenario.write_text("telemetry: {latency: 0.2, jitter: 0.02}\n"
+                        "commands: {latency: 0.3}\n"
+                        "telemetry_dropouts: [[3.0, 4.0]]\n")
+    speed = 2.0
+    with running_emulator("--scenario", str(scenario), speed=speed) as hil:
+        client = Client(hil.port)
+        try:
+            client.wait_for("HEARTBEAT", timeout=10)
+            started = time.monotonic()
+            assert client.command(512, 148) == 0
+            round_trip = (time.monotonic() - started) * speed  # in vehicle seconds
+            assert 0.5 <= round_trip < 0.8, round_trip
+            stamps: list[int] = []
+
+            def record(message) -> None:
+                if message.get_type() == "ODOMETRY":
+                    stamps.append(message.time_usec)
+
+            client.run_for_vehicle_time(5.0 - client.vehicle_time_us * 1e-6, record)
+            times = np.array(stamps) * 1e-6
+            # nothing is sent inside the window; ODOMETRY stamps lag the send time by < 10 ms
+            assert not np.any((times >= 3.0) & (times < 3.99))
+            assert np.any(times < 3.0) and np.any(times >= 4.0)
+        finally:
+            client.close()
