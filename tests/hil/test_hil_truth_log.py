@@ -62,6 +62,13 @@ def test_ekf_within_2cm_1deg_in_hover_and_log_finalised_on_sigterm(tmp_path):
     hover_cmd = applied[len(applied) // 2:].mean(axis=0)
     expected = vehicle.rotors.max_rpm * np.sqrt(hover_cmd)
     np.testing.assert_allclose(hover_rpm, expected, rtol=0.02)
+    # and it identifies the emulator's motor time constant: y[k] = y[k-1] + a (u[k] - y[k-1])
+    lagged = (rpm / vehicle.rotors.max_rpm) ** 2
+    step = lagged[1:] - lagged[:-1]
+    drive = applied[1:] - lagged[:-1]
+    alpha = float(np.sum(step * drive) / np.sum(drive * drive))
+    time_constant = -vehicle.simulation.timestep / math.log(1.0 - alpha)
+    assert abs(time_constant - vehicle.rotors.time_constant) < 0.005, time_constant
     assert len(log.arrays(TOPICS.sensor_combined, "timestamp")) > 250 * 8
     kinds = [fields["kind"] for _, fields in log.messages(TOPICS.events)]
     assert "armed" in kinds and "mode" in kinds

@@ -19,6 +19,7 @@ from atmo_deploy.hil.px4_params import (
     encode_param_value,
 )
 from atmo_deploy.hil.scenario import LinkFaults, ScenarioError, scenario_from_dict
+from atmo_deploy.hil.sensors import Imu, ImuNoise
 from atmo_deploy.vehicle import load_model, load_vehicle, static_hover_trim
 
 
@@ -86,3 +87,17 @@ def test_link_faults_drop_at_the_rate_and_never_reorder():
     assert delayed.due(9_999) == []
     released = delayed.due(10_000_000)
     assert released == list(range(200))
+
+
+def test_noise_scale_scales_the_imu_errors():
+    gyro, accel = np.array([0.1, -0.2, 0.3]), np.array([0.0, 0.0, 9.81])
+    silent = Imu(ImuNoise(), 0.0, np.random.default_rng(0)).sample(1.0, 0.004, gyro, accel)
+    np.testing.assert_array_equal(silent.gyro_flu, gyro)
+    np.testing.assert_array_equal(silent.accel_flu, accel)
+    spreads = []
+    for scale in (1.0, 3.0):
+        imu = Imu(ImuNoise(), scale, np.random.default_rng(1))
+        samples = np.array([imu.sample(k * 0.004, 0.004, gyro, accel).gyro_flu
+                            for k in range(4000)])
+        spreads.append(np.std(np.diff(samples, axis=0)))
+    assert 2.8 < spreads[1] / spreads[0] < 3.2
