@@ -58,7 +58,7 @@ class RTIResult:
     """Outcome of one RTI step.
 
     Attributes:
-        success: the QP solver converged and the new plan is finite.
+        success: the QP solver converged and the new plan is finite and bounded.
         status: the QP solver's return status (text).
         inputs: planned inputs (N, 4), normalised.
         states: planned states (N + 1, nx).
@@ -71,6 +71,9 @@ class RTIResult:
 
 
 _BLAS = ThreadpoolController()
+# A plan with a state beyond this (m, rad, m/s, rad/s) has diverged: the linearisation ran
+# through the Euler-angle singularity (pitch +-90 deg) or far outside its validity.
+_DIVERGED = 1e3
 
 
 class RTISolver:
@@ -121,7 +124,8 @@ class RTISolver:
             The new plan; on success it also becomes the warm start, on failure the warm start
             is left as it was.
         """
-        with _BLAS.limit(limits=1, user_api="blas"):
+        # Overflow and NaN in a diverged plan are detected in _step and reported as failure.
+        with _BLAS.limit(limits=1, user_api="blas"), np.errstate(all="ignore"):
             return self._step(state, reference, q, r, tilts)
 
     def _step(self, state: np.ndarray, reference: np.ndarray, q: np.ndarray, r: np.ndarray,
@@ -155,7 +159,7 @@ class RTISolver:
         inputs = np.clip(u_bar + step.reshape(n, NU), 0.0, 1.0)
         states = x_bar + offset + (m_all @ step).reshape(n + 1, nx)
         success = bool(stats.get("success", False)) and bool(
-            np.all(np.isfinite(inputs)) and np.all(np.isfinite(states)))
+            np.all(np.isfinite(inputs)) and np.all(np.abs(states) < _DIVERGED))
         if success:
             self.states, self.inputs = states, inputs
         return RTIResult(success=success, status=str(stats.get("return_status", "")),
