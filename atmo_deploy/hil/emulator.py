@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -59,11 +60,16 @@ class EmulatorConfig:
     log_path: Path | None = None
 
 
+#: Paced steps whose lateness is kept for the statistics (the most recent ones, ~8 min).
+PACING_WINDOW = 100_000
+
+
 @dataclass
 class PacingStats:
-    """Wall-clock lateness of each physics step against its deadline (s), when paced."""
+    """Wall-clock lateness (s) of the last :data:`PACING_WINDOW` physics steps against their
+    deadlines, with ``realtime``."""
 
-    lateness_s: list[float] = field(default_factory=list)
+    lateness_s: deque[float] = field(default_factory=lambda: deque(maxlen=PACING_WINDOW))
 
     def percentile_ms(self, q: float) -> float:
         """The q-th percentile of the lateness (ms); NaN without samples."""
@@ -123,7 +129,6 @@ class Emulator:
         self._mocap_period_us = _period_us(sensors.mocap_rate_hz)
         self._encoder_period_us = _period_us(sensors.encoder_rate_hz)
         self._next_imu_us = 0
-        self._last_imu_us = -self._imu_period_us
         self._last_imu_time_s = -math.inf
         self._pending_mocap: list[MocapSample] = []
         self.estimate: Estimate | None = None
@@ -133,7 +138,6 @@ class Emulator:
         self.realtime_priority = False
         self._previous_scheduling: tuple[int, int] | None = None
         self._wall_start = 0.0
-        self._started = False
 
     # ----------------------------------------------------------------- lifecycle
     def start(self) -> None:
@@ -146,7 +150,6 @@ class Emulator:
             self._previous_scheduling = _request_realtime_priority()
             self.realtime_priority = self._previous_scheduling is not None
         self._wall_start = time.perf_counter()
-        self._started = True
 
     def stop(self) -> None:
         """Close the link and finalise the log (idempotent)."""
@@ -160,7 +163,6 @@ class Emulator:
             policy, priority = self._previous_scheduling
             os.sched_setscheduler(0, policy, os.sched_param(priority))
             self._previous_scheduling = None
-        self._started = False
 
     @property
     def time_s(self) -> float:
@@ -185,7 +187,7 @@ class Emulator:
 
     # ----------------------------------------------------------------- one physics step
     def step(self) -> None:
-        """Advance vehicle time by one physics step (5 ms), with I/O and pacing."""
+        """Advance vehicle time by one physics step (vehicle timestep), with I/O and pacing."""
         physics = self.physics
         dt = physics.dt_us * 1e-6
         motors, tilt_rate = self.commander.update(self.time_s, dt, self.estimate,
