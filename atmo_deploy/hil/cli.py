@@ -103,6 +103,8 @@ def scenario_from_args(args: argparse.Namespace) -> Scenario:
 def _cmd_serve(args: argparse.Namespace) -> int:
     if args.speed < 0:
         raise AtmoError(f"--speed must be >= 0 (0 = as fast as possible), got {args.speed}")
+    if args.realtime and args.speed != 1.0:
+        raise AtmoError("--realtime runs at speed 1; leave out --speed")
     vehicle = load_vehicle(args.vehicle)
     scenario = scenario_from_args(args)
     # imported after the input is validated: filterpy alone takes ~0.8 s to import

@@ -28,6 +28,7 @@ def test_bad_scenario_and_flags_are_one_line_errors(tmp_path):
         (["--scenario", str(unknown)], "pushes[0].frame"),
         (["--telemetry-loss", "1.5"], "telemetry.loss"),
         (["--efficiency", "0.8,0.9"], "--efficiency expects 4 numbers"),
+        (["--realtime", "--speed", "5"], "--realtime runs at speed 1"),
         (["--mavlink", "tcp://x:1"], "--mavlink must be"),
     ]:
         result = _serve(*args)
