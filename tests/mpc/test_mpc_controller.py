@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import warnings
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from atmo_deploy.control import Command, VehicleState
 from atmo_deploy.frames import euler_zyx_to_quat
 from atmo_deploy.mpc import BlendedCost, MPCConfig, MPCController, mpc_state
 from atmo_deploy.mpc.cost import HARDWARE_FLIGHT, HARDWARE_NEAR_GROUND
-from atmo_deploy.simulate import fly_episode
+from atmo_deploy.simulate import InitialState, Push, fly_episode
 from atmo_deploy.vehicle import load_vehicle
 
 
@@ -170,3 +171,35 @@ def test_yaw_stays_continuous_across_plus_minus_pi(vehicle):
     controller.act(_state(time_s=0.02, quat=right))
     assert np.degrees(controller.last_plan[0, 3]) == pytest.approx(181.0)
     assert np.all(np.abs(np.degrees(controller.last_plan[:, 3]) - 180.0) < 10.0)
+
+
+class _Statuses:
+    """Records the MPC's status after every tick."""
+
+    def __init__(self, inner: MPCController) -> None:
+        self.inner, self.name, self.control_period = inner, inner.name, inner.control_period
+        self.statuses: list[str] = []
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def act(self, state: VehicleState) -> Command:
+        command = self.inner.act(state)
+        self.statuses.append(self.inner.last_status)
+        return command
+
+
+def test_hard_push_is_flown_through_failed_steps(vehicle):
+    """8 c_T for 0.1 s (225 N) tumbles the robot: plans from the warm start diverge for some
+    ticks (the Euler singularity ahead), the controller holds its last plan and lands."""
+    wrapped = _Statuses(MPCController(vehicle, MPCConfig(motor_lag=True)))
+    angle = np.radians(51.4)
+    push = Push(force_flu=(225.2 * np.cos(angle), 225.2 * np.sin(angle), 0.0), start_s=0.5,
+                duration_s=0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no numpy overflow warning escapes
+        result = fly_episode(wrapped, vehicle, initial_state=InitialState(position_enu=(0, 0, 2.0)),
+                             push=push)
+    assert wrapped.statuses.count("hold") >= 3
+    assert np.all(np.isfinite(result.motors))
+    assert result.outcome.touched_down[0] and not result.outcome.belly_landing[0]
