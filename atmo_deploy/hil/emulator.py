@@ -129,6 +129,8 @@ class Emulator:
         self._mocap_period_us = _period_us(sensors.mocap_rate_hz)
         self._encoder_period_us = _period_us(sensors.encoder_rate_hz)
         self._next_imu_us = 0
+        self._next_mocap_us = self._mocap_period_us
+        self._next_encoder_us = self._encoder_period_us
         self._last_imu_time_s = -math.inf
         self._pending_mocap: list[MocapSample] = []
         self.estimate: Estimate | None = None
@@ -217,13 +219,15 @@ class Emulator:
             self._next_imu_us += self._imu_period_us
         now_us = physics.time_us
         now_s = now_us * 1e-6
-        if now_us % self._mocap_period_us == 0 and not self._in_window(
-                now_s, self.config.scenario.mocap_dropouts):
-            self.mocap.capture(now_s, physics.position_enu, physics.quat_enu_flu)
+        if now_us >= self._next_mocap_us:
+            self._next_mocap_us += self._mocap_period_us
+            if not self._in_window(now_s, self.config.scenario.mocap_dropouts):
+                self.mocap.capture(now_s, physics.position_enu, physics.quat_enu_flu)
         self._pending_mocap.extend(self.mocap.arrived(now_s))
         while self._pending_mocap and self._pending_mocap[0].time_s <= self._last_imu_time_s:
             self.ekf.add_mocap(self._pending_mocap.pop(0))
-        if now_us % self._encoder_period_us == 0:
+        if now_us >= self._next_encoder_us:
+            self._next_encoder_us += self._encoder_period_us
             self.encoder.sample(now_s, physics.encoder_truth())
         self.estimate = self.ekf.estimate(now_s)
 

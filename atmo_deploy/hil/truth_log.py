@@ -65,6 +65,7 @@ class TruthLog:
         self._writer = FlightLogWriter(path, flush_interval_s=1.0)
         self._vehicle = vehicle
         self._last_encoder_us = -1
+        self._next_estimate_us = 0
 
     def close(self) -> None:
         """Finalise the file (summary and footer)."""
@@ -103,7 +104,8 @@ class TruthLog:
             self._write(TOPICS.tilt_angle, TILT_ANGLE, {
                 "timestamp": now_us, "timestamp_sample": encoder_us, "angle": encoder.angle},
                 now_us)
-        if now_us % ESTIMATE_PERIOD_US == 0 and emulator.estimate is not None:
+        if now_us >= self._next_estimate_us and emulator.estimate is not None:
+            self._next_estimate_us = now_us + ESTIMATE_PERIOD_US
             self._record_estimate(emulator.estimate, now_us)
 
     def _record_estimate(self, estimate: Estimate, now_us: int) -> None:
