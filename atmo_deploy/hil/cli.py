@@ -142,6 +142,9 @@ def _cmd_serve(args: argparse.Namespace) -> int:
         summary += (f"; step lateness p50 {emulator.pacing.percentile_ms(50):.3f} ms,"
                     f" p99 {emulator.pacing.percentile_ms(99):.3f} ms"
                     f" ({'SCHED_FIFO' if emulator.realtime_priority else 'normal priority'})")
+    stats = emulator.link_stats
+    summary += (f"; packets received {stats.get('received', 0)}, bad {stats.get('bad', 0)},"
+                f" sent {stats.get('sent', 0)}")
     if args.log:
         summary += f"; log {args.log}"
     print(summary, flush=True)

@@ -135,6 +135,8 @@ class Emulator:
         self._pending_mocap: list[MocapSample] = []
         self.estimate: Estimate | None = None
         self.server: MavlinkServer | None = None
+        self.link_stats: dict[str, int] = {}
+        """Packet counters of the link, kept after :meth:`stop`."""
         self.log: TruthLog | None = None
         self.pacing = PacingStats()
         self.realtime_priority = False
@@ -156,6 +158,7 @@ class Emulator:
     def stop(self) -> None:
         """Close the link and finalise the log (idempotent)."""
         if self.server is not None:
+            self.link_stats = dict(self.server.stats)
             self.server.close()
             self.server = None
         if self.log is not None:
