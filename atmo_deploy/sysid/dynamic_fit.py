@@ -28,6 +28,7 @@ from atmo_deploy.sysid.estimate import (
 from atmo_deploy.sysid.lag_model import EventGrid, event_grid, lagged_response, lagged_responses
 
 MAX_LOG_STEP = 1.0  # bootstrap replicates moving log T by more than this are degenerate
+DELAY_STEP_FRACTION = 0.5  # delay finite-difference step, fraction of the sample period
 
 
 @dataclass
@@ -164,8 +165,8 @@ def fit_delay_and_lag(data: LagData, delay_max_s: float, resolution_s: float,
     delay_reps, t_reps = replicates[:, 0], np.exp(replicates[:, 1])
     blocks = len(np.unique(data.block))
     t_ci = percentile_interval(t_reps, time_constant, blocks)
-    return LagFit(delay, time_constant, time_constant,
-                  percentile_interval(delay_reps, delay, blocks), t_ci, t_ci, coefficients, fitted,
+    delay_ci = percentile_interval(delay_reps, delay, min(blocks, _onsets(data)))
+    return LagFit(delay, time_constant, time_constant, delay_ci, t_ci, t_ci, coefficients, fitted,
                   *_quality(data, total), delay_reps, t_reps, t_reps, delays, profile)
 
 
@@ -191,10 +192,21 @@ def fit_rise_fall(data: LagData, start: LagFit, resolution_s: float,
     delay_reps = replicates[:, 0]
     rise_reps, fall_reps = np.exp(replicates[:, 1]), np.exp(replicates[:, 2])
     blocks = len(np.unique(data.block))
-    return LagFit(delay, rise, fall, percentile_interval(delay_reps, delay, blocks),
+    delay_ci = percentile_interval(delay_reps, delay, min(blocks, _onsets(data)))
+    return LagFit(delay, rise, fall, delay_ci,
                   percentile_interval(rise_reps, rise, blocks),
                   percentile_interval(fall_reps, fall, blocks), coefficients,
                   fitted, *_quality(data, total), delay_reps, rise_reps, fall_reps)
+
+
+def _onsets(data: LagData) -> int:
+    """Command changes of at least 1 % of the command range inside the measured span: the
+    independent pieces of information about the delay (its few-sample correction uses them)."""
+    basis = data.basis[0]
+    inside = (data.command_time_s >= data.measurement_time_s[0]) & (
+        data.command_time_s <= data.measurement_time_s[-1])
+    changes = np.abs(np.diff(basis))[inside[1:]]
+    return int(np.sum(changes >= 0.01 * max(float(np.ptp(basis)), 1e-12)))
 
 
 def _simplex_options(simplex: np.ndarray, objective: _Objective,
@@ -227,7 +239,7 @@ def _linearised_bootstrap(design_at: Callable[[np.ndarray], np.ndarray], nonline
     residual = data.measurement - design @ coefficients
     columns = []
     for index in range(len(nonlinear)):
-        h = 0.5 * resolution_s if index == 0 else 0.01
+        h = DELAY_STEP_FRACTION * resolution_s if index == 0 else 0.01
         up, down = nonlinear.copy(), nonlinear.copy()
         up[index] += h
         down[index] = max(down[index] - h, 0.0) if index == 0 else down[index] - h

@@ -138,6 +138,13 @@ def _fit_motor_lags(log: FlightLog, command_topic: str | None, has_esc: bool,
     intervals = np.diff(esc_time)
     rate = float(1.0 / np.median(intervals[intervals > 0])) if len(esc_time) > 2 else 0.0
     result.summary["esc_rate_hz"] = rate
+    gaps = int(np.sum(intervals > 3.0 / rate)) if rate > 0 else 0
+    if gaps:
+        result.warnings.append(f"{name}: {gaps} gaps longer than 3 ESC periods "
+                               f"(longest {intervals.max():.3g} s) in {TOPICS.esc_status}")
+    if np.any(intervals < 0):
+        result.warnings.append(f"{name}: ESC timestamps go backwards "
+                               f"{int(np.sum(intervals < 0))} times (clock jump)")
     result.summary["command_rate_hz"] = float(1.0 / np.median(np.diff(command_time)))
     needed = RATE_FACTOR / nominal
     if rate < needed:

@@ -155,8 +155,7 @@ def _read_numeric(path: Path, encoding: str, delimiter: str,
     columns = sorted(index for index, _ in mapping.values())
     try:
         frame = pd.read_csv(path, sep=delimiter, usecols=columns, header=0, encoding=encoding,
-                            dtype=np.float64, engine="c", skip_blank_lines=True,
-                            memory_map=True)
+                            dtype=np.float64, engine="c", skip_blank_lines=True)
     except ValueError:
         frame = _locate_bad_cell(path, encoding, delimiter, columns, raw_header)
     except (pd.errors.ParserError, UnicodeDecodeError) as error:

@@ -133,6 +133,8 @@ def fit_stand(data: StandData, settings: StandSettings) -> StandFit:
     result.summary = {"rows": data.rows, "steps": len(steps.command_us), "duration_s": duration,
                       "rate_hz": rate}
     dynamic = _fit_dynamics(data, order, steps, result, rate, settings)
+    if dynamic[0].value is None:
+        result.warnings.append(f"{name}: T_m and latency not identified: {dynamic[0].reason}")
     result.estimates.extend(dynamic)
     return result
 
