@@ -136,6 +136,7 @@ def fit_stand(data: StandData, settings: StandSettings) -> StandFit:
     if dynamic[0].value is None:
         result.warnings.append(f"{name}: T_m and latency not identified: {dynamic[0].reason}")
     result.estimates.extend(dynamic)
+    result.moment = next(e.value for e in result.estimates if e.name == "c_M")
     return result
 
 
