@@ -26,6 +26,7 @@ import numpy as np
 from atmo_deploy.flightlog import TOPICS, FlightLogWriter
 from atmo_deploy.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd_one
 from atmo_deploy.hil.ekf import Estimate
+from atmo_deploy.hil.px4_modes import FlightMode
 from atmo_deploy.hil.sensors import ImuSample
 from atmo_deploy.vehicle import NUM_ROTORS, Vehicle
 
@@ -82,7 +83,7 @@ class TruthLog:
         self._write(TOPICS.truth_vehicle_odometry, ODOMETRY, _odometry_fields(
             now_us, physics.position_enu, physics.quat_enu_flu, physics.velocity_enu,
             physics.rates_flu), now_us)
-        offboard = emulator.commander.mode.label == "OFFBOARD" and emulator.commander.armed
+        offboard = emulator.commander.mode is FlightMode.OFFBOARD and emulator.commander.armed
         sample_us = emulator.commander.offboard_stamp_us if offboard else step_us
         self._write(TOPICS.actuator_motors_out, MOTORS, {
             "timestamp": step_us, "timestamp_sample": sample_us,
