@@ -15,6 +15,7 @@ import select
 import struct
 import time
 from abc import ABC, abstractmethod
+from collections.abc import Iterator
 from dataclasses import dataclass
 from enum import Enum
 from typing import Union
@@ -205,8 +206,10 @@ class VehicleLink(ABC):
     """
 
     @abstractmethod
-    def poll(self, timeout_s: float) -> list[LinkEvent]:
-        """Wait up to ``timeout_s`` (wall s) for traffic and return every event decoded."""
+    def poll(self, timeout_s: float) -> Iterator[LinkEvent]:
+        """Wait up to ``timeout_s`` (wall s) for traffic, then yield the pending events in
+        arrival order, decoding each only when asked for (so a consumer can act on an estimate
+        before the rest of a burst is decoded)."""
 
     @abstractmethod
     def send_actuators(self, time_us: int, motors: np.ndarray, tilt_rate: float) -> None:
@@ -304,8 +307,7 @@ class MavlinkLink(VehicleLink):
         self._closed = False
         self.url = url
 
-    def poll(self, timeout_s: float) -> list[LinkEvent]:
-        events: list[LinkEvent] = []
+    def poll(self, timeout_s: float) -> Iterator[LinkEvent]:
         fd = self._fileno()
         if fd is not None and timeout_s > 0.0:
             select.select([fd], [], [], timeout_s)
@@ -313,13 +315,12 @@ class MavlinkLink(VehicleLink):
             try:
                 msg = self._conn.recv_msg()
             except (OSError, ConnectionError):
-                break
+                return
             if msg is None:
-                break
+                return
             event = self._decode(msg, time.perf_counter())
             if event is not None:
-                events.append(event)
-        return events
+                yield event
 
     def send_actuators(self, time_us: int, motors: np.ndarray, tilt_rate: float) -> None:
         controls = [0.0] * 8

@@ -5,7 +5,8 @@ next tick time triggers the tick; after a lost sample the schedule restarts from
 tick, so ticks are never closer than a period.
 Each tick: controller ``act`` on the latest state (ENU/FLU) -> output check -> send ->
 measurements (state age, inference time, tick time) -> log. For a policy
-(:class:`atmo_deploy.policy.RLController`) the log gets its observation and clipped raw
+(:class:`atmo_deploy.policy.RLController`) the log gets the observation it saw (rebuilt after
+the command left, from the state and the action history before ``act``) and its clipped raw
 action; the inference time is the controller's own ``infer_us`` when it has one, else the
 whole ``act`` call.
 """
@@ -14,6 +15,9 @@ from __future__ import annotations
 
 import time
 
+import numpy as np
+
+from atmo_deploy import contract
 from atmo_deploy.control import Command, Controller, VehicleState
 from atmo_deploy.runtime.link import VehicleLink
 from atmo_deploy.runtime.recorder import FlightRecorder
@@ -74,6 +78,12 @@ class ControlLoop:
         self._layout = str(metadata.get("layout", controller.name))
         observe = getattr(controller, "observation", None)
         self._observe = observe if callable(observe) and recorder is not None else None
+        self._history: np.ndarray | None = None  # action-history slots the next act() sees
+
+    def reset(self) -> None:
+        """Reset the controller (and what the loop knows of its action history)."""
+        self.controller.reset()
+        self._history = None
 
     def tick(self, state: VehicleState, received_s: float) -> Command:
         """One control step on ``state`` (received at wall time ``received_s``).
@@ -81,8 +91,8 @@ class ControlLoop:
         Raises:
             ControllerFaultError: the command is not finite or out of range; nothing was sent.
         """
-        # The policy's observation, for the log, before act() pushes the new action.
-        observation = self._observe(state) if self._observe is not None else None
+        if self._observe is not None and self._history is None:
+            self._history = self._observe(state)[:, contract.STATE_SIZE:]  # once after reset
         started = time.perf_counter()
         try:
             command = self.controller.act(state)
@@ -104,6 +114,7 @@ class ControlLoop:
         state_age_ms = (now_s - state.time_s) * 1e3
         self.stats.add(tick_ms, inference_us, state_age_ms)
         if self._recorder is not None:
+            observation = self._logged_observation(state)
             if self._send:
                 self._recorder.command(now_s, state.time_s, command.motors, command.tilt_rate)
             action = getattr(self.controller, "last_raw_action", None)
@@ -111,3 +122,13 @@ class ControlLoop:
                 self._recorder.policy_step(now_s, self._layout, observation, action)
             self._recorder.timing(now_s, state_age_ms, inference_us, tick_ms)
         return command
+
+    def _logged_observation(self, state: VehicleState) -> np.ndarray | None:
+        """What the policy saw this tick, rebuilt after the command left (off the tick's
+        clock): the state part of ``state`` and the action history from before act()."""
+        if self._observe is None or self._history is None:
+            return None
+        after = self._observe(state)  # the history now includes this tick's action
+        seen = np.concatenate([after[:, :contract.STATE_SIZE], self._history], axis=1)
+        self._history = after[:, contract.STATE_SIZE:]
+        return seen

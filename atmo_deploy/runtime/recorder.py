@@ -9,10 +9,13 @@ base. ``atmo-sysid fit`` reads the commands (``/fmu/in/actuator_motors``) agains
 from __future__ import annotations
 
 import math
+import queue
+import threading
 from pathlib import Path
 
 import numpy as np
 
+from atmo_deploy.errors import AtmoError
 from atmo_deploy.flightlog import TOPICS, FlightLogWriter
 from atmo_deploy.runtime.link import (
     AppliedMotors,
@@ -40,6 +43,9 @@ def _motor_controls(values: np.ndarray) -> list[float]:
 class FlightRecorder:
     """Writes one flight's log incrementally (flushed every ``flush_interval_s`` wall s).
 
+    Messages are queued and written by a background thread, so the control loop never waits
+    for encoding, compression or a slow disk (the writer holds its lock while it syncs).
+
     Args:
         path: the ``.mcap`` file to write; its folder is created.
         flush_interval_s: longest time between flushes to disk (s).
@@ -49,10 +55,32 @@ class FlightRecorder:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._log = FlightLogWriter(self.path, flush_interval_s=flush_interval_s)
+        self._queue: queue.SimpleQueue[tuple[str, str, dict, int] | None] = queue.SimpleQueue()
+        self._worker = threading.Thread(target=self._drain, name="flight-recorder", daemon=True)
+        self._worker.start()
+        self._closed = False
+        self._error: Exception | None = None
 
     def close(self) -> None:
-        """Write the MCAP summary (idempotent)."""
+        """Write what is queued and the MCAP summary (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._queue.put(None)
+            self._worker.join()
         self._log.close()
+        if self._error is not None:
+            raise AtmoError(f"flight log {self.path} stopped early: {self._error}")
+
+    def _drain(self) -> None:
+        while (item := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._log.write(*item)
+                except Exception as error:  # reported by close(); the flight goes on
+                    self._error = error
+
+    def _write(self, topic: str, msgtype: str, fields: dict, log_time_ns: int) -> None:
+        self._queue.put((topic, msgtype, fields, log_time_ns))
 
     def link_event(self, event: LinkEvent, vehicle_now_s: float) -> None:
         """Log one received event with log time ``vehicle_now_s`` (vehicle s).
@@ -64,7 +92,7 @@ class FlightRecorder:
         if getattr(event, "time_us", None) == 0:
             return
         if isinstance(event, Odometry):
-            self._log.write(TOPICS.vehicle_odometry, "px4_msgs/msg/VehicleOdometry", {
+            self._write(TOPICS.vehicle_odometry, "px4_msgs/msg/VehicleOdometry", {
                 "timestamp": event.time_us, "timestamp_sample": event.time_us,
                 "pose_frame": 1, "velocity_frame": 1,  # NED
                 "position": list(event.position_ned), "q": list(event.quat_ned_frd),
@@ -74,18 +102,18 @@ class FlightRecorder:
                 "velocity_variance": _NAN3,
             }, t_ns)
         elif isinstance(event, TiltFeedback):
-            self._log.write(TOPICS.tilt_angle, "atmo_msgs/msg/TiltAngle", {
+            self._write(TOPICS.tilt_angle, "atmo_msgs/msg/TiltAngle", {
                 "timestamp": event.time_us, "timestamp_sample": event.time_us,
                 "angle": event.angle_rad}, t_ns)
         elif isinstance(event, AppliedMotors):
-            self._log.write(TOPICS.actuator_motors_out, "px4_msgs/msg/ActuatorMotors", {
+            self._write(TOPICS.actuator_motors_out, "px4_msgs/msg/ActuatorMotors", {
                 "timestamp": event.time_us, "timestamp_sample": event.time_us,
                 "control": _motor_controls(event.controls)}, t_ns)
         elif isinstance(event, EscRpm):
             reports = [{"timestamp": event.time_us, "esc_rpm": round(float(r)),
                         "actuator_function": 101 + i} for i, r in enumerate(event.rpm)]
             reports += [{}] * (NUM_ESC_SLOTS - len(reports))
-            self._log.write(TOPICS.esc_status, "px4_msgs/msg/EscStatus", {
+            self._write(TOPICS.esc_status, "px4_msgs/msg/EscStatus", {
                 "timestamp": event.time_us, "esc_count": len(event.rpm),
                 "esc_online_flags": (1 << len(event.rpm)) - 1, "esc": reports}, t_ns)
 
@@ -94,17 +122,17 @@ class FlightRecorder:
         """Log a sent actuator command: at ``vehicle_now_s``, computed from the state of
         ``state_time_s`` (vehicle s)."""
         now_us = _us(vehicle_now_s)
-        self._log.write(TOPICS.actuator_motors_in, "px4_msgs/msg/ActuatorMotors", {
+        self._write(TOPICS.actuator_motors_in, "px4_msgs/msg/ActuatorMotors", {
             "timestamp": now_us, "timestamp_sample": _us(state_time_s),
             "control": _motor_controls(motors)}, now_us * 1000)
-        self._log.write(TOPICS.tilt_command, "atmo_msgs/msg/TiltCommand", {
+        self._write(TOPICS.tilt_command, "atmo_msgs/msg/TiltCommand", {
             "timestamp": now_us, "rate": float(tilt_rate)}, now_us * 1000)
 
     def policy_step(self, vehicle_now_s: float, layout: str, observation: np.ndarray,
                     action: np.ndarray) -> None:
         """Log the controller's input and raw output of one tick."""
         now_us = _us(vehicle_now_s)
-        self._log.write(TOPICS.policy, "atmo_msgs/msg/PolicyStep", {
+        self._write(TOPICS.policy, "atmo_msgs/msg/PolicyStep", {
             "timestamp": now_us, "layout": layout,
             "observation": [float(v) for v in np.ravel(observation)],
             "action": [float(v) for v in np.ravel(action)]}, now_us * 1000)
@@ -113,12 +141,12 @@ class FlightRecorder:
                tick_ms: float) -> None:
         """Log one tick's timing (tick_ms = state received -> command sent, wall ms)."""
         now_us = _us(vehicle_now_s)
-        self._log.write(TOPICS.loop_timing, "atmo_msgs/msg/LoopTiming", {
+        self._write(TOPICS.loop_timing, "atmo_msgs/msg/LoopTiming", {
             "timestamp": now_us, "state_age_ms": state_age_ms, "inference_us": inference_us,
             "tick_ms": tick_ms}, now_us * 1000)
 
     def event(self, vehicle_now_s: float, kind: str, detail: str) -> None:
         """Log a discrete event (phase, mode, failsafe, touchdown, ...)."""
         now_us = _us(vehicle_now_s)
-        self._log.write(TOPICS.events, "atmo_msgs/msg/FlightEvent", {
+        self._write(TOPICS.events, "atmo_msgs/msg/FlightEvent", {
             "timestamp": now_us, "kind": kind, "detail": detail}, now_us * 1000)

@@ -13,6 +13,7 @@ time (0.5 s per try, as MAVSDK).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -28,6 +29,7 @@ from atmo_deploy.runtime.link import (
     CommandAck,
     FlightMode,
     LandedState,
+    LinkEvent,
     Odometry,
     ParamValue,
     StatusText,
@@ -49,6 +51,9 @@ from atmo_deploy.vehicle import Vehicle, load_model, static_hover_trim
 
 MAV = mavutil.mavlink
 FORCE_DISARM = 21196.0  # ARM_DISARM param2 magic number
+#: Python's GIL hand-over interval during a flight (s; default 5 ms): the flight-log thread
+#: must not keep the control loop waiting for the interpreter that long.
+GIL_SWITCH_INTERVAL_S = 0.0002
 
 
 @dataclass(frozen=True)
@@ -96,7 +101,7 @@ class _TouchdownError(Exception):
     """The controller's flight ended on the ground."""
 
 
-Activity = Callable[[VehicleState, Odometry], None]
+Activity = Callable[[Odometry], None]
 
 
 class FlightSequence:
@@ -157,6 +162,8 @@ class FlightSequence:
     # ----------------------------------------------------------------------------- flight
     def run(self) -> FlightReport:
         """Fly (or dry-run) and return the report; raises AtmoError when refusing to arm."""
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(GIL_SWITCH_INTERVAL_S)  # the loop gets the GIL back quickly
         with self.signals:
             try:
                 self._prepare()
@@ -165,6 +172,7 @@ class FlightSequence:
                 else:
                     self._fly()
             finally:
+                sys.setswitchinterval(switch_interval)
                 self.report.add_loop_stats(self._loop.stats)
                 self.report.speed_factor = round(self.telemetry.clock.rate, 2)
         return self.report
@@ -205,7 +213,7 @@ class FlightSequence:
     def _dry_run(self) -> None:
         self._phase("dry-run", f"running {self.controller.name} on live telemetry for "
                     f"{self.config.dry_run_s:.1f} s without arming")
-        self.controller.reset()
+        self._loop.reset()
         self._activity = self._control
         self._monitoring = True
         start = self.telemetry.clock.now()
@@ -264,7 +272,7 @@ class FlightSequence:
         hold = Command(motors=trim, tilt_rate=0.0)
         self._phase("stream", f"streaming the hover trim for {cfg.stream_before_offboard_s:.1f}"
                     " s before offboard")
-        self._activity = lambda state, odo: self._stream(state, hold)
+        self._activity = lambda odo: self._stream(odo, hold)
         start = self.telemetry.clock.now()
         self._wait(lambda: self.telemetry.clock.now() - start >= cfg.stream_before_offboard_s,
                    cfg.stream_before_offboard_s + 5.0, "telemetry stopped while streaming",
@@ -273,20 +281,24 @@ class FlightSequence:
                       "switch to offboard")
         self._offboard_start_s = self.telemetry.clock.now()
         self.report.offboard_start_s = round(self._offboard_start_s, 3)
-        self.controller.reset()
+        self._loop.reset()
         self._activity = self._control
 
     # --------------------------------------------------------------------- activities
-    def _stream(self, state: VehicleState, command: Command) -> None:
-        if self._schedule.due(state.time_s):
+    def _stream(self, odo: Odometry, command: Command) -> None:
+        state = self.telemetry.state()
+        if state is not None and self._schedule.due(odo.time_us * 1e-6):
             self.link.send_actuators(round(state.time_s * 1e6), command.motors,
                                      command.tilt_rate)
             if self.recorder is not None:
                 self.recorder.command(self.telemetry.clock.now(), state.time_s, command.motors,
                                       command.tilt_rate)
 
-    def _control(self, state: VehicleState, odo: Odometry) -> None:
-        if not self._loop.schedule.due(state.time_s):
+    def _control(self, odo: Odometry) -> None:
+        if not self._loop.schedule.due(odo.time_us * 1e-6):
+            return
+        state = self.telemetry.state()
+        if state is None:
             return
         if not self.config.dry_run:
             cause = check_envelope(state, self.config.limits) or self._check_mode()
@@ -336,7 +348,7 @@ class FlightSequence:
             f" down at tilt {self.report.touchdown_tilt_deg or 0.0:.1f} deg")
         self._phase("touchdown", f"{detail}; cutting thrust")
         zero = Command(motors=np.zeros(4), tilt_rate=0.0)
-        self._activity = lambda state, odo: self._stream(state, zero)
+        self._activity = lambda odo: self._stream(odo, zero)
         self._disarm()
         self._activity = None
         self._final_distance()
@@ -424,29 +436,34 @@ class FlightSequence:
             self.recorder.event(self.telemetry.clock.now(), kind, detail)
 
     def _pump(self, timeout_s: float = 0.001) -> None:
-        """Receive and log traffic, keep the heartbeat, run the current activity."""
+        """Receive traffic, run the current activity on each new estimate as soon as it is
+        decoded, then log what arrived; keep the heartbeat."""
         wall = time.perf_counter()
         if wall - self._heartbeat_sent_s >= 1.0 / max(1.0, self.telemetry.clock.rate):
             self.link.send_heartbeat()
             self._heartbeat_sent_s = wall
-        new_odometry = False
-        for event in self.link.poll(timeout_s):
-            self.telemetry.update(event)
+        received: list[LinkEvent] = []
+        try:
+            for event in self.link.poll(timeout_s):
+                self.telemetry.update(event)
+                received.append(event)
+                if isinstance(event, Odometry):
+                    if self._activity is not None and event is self.telemetry.odometry:
+                        self._activity(event)
+                elif isinstance(event, CommandAck):
+                    self._acks.append(event)
+                elif isinstance(event, ParamValue):
+                    self._params[event.name] = event.value
+        finally:
+            self._log_received(received)
+
+    def _log_received(self, events: list[LinkEvent]) -> None:
+        for event in events:
             if self.recorder is not None:
                 self.recorder.link_event(event, self.telemetry.clock.now(event.received_s))
-            if isinstance(event, Odometry):
-                new_odometry = True
-            elif isinstance(event, CommandAck):
-                self._acks.append(event)
-            elif isinstance(event, ParamValue):
-                self._params[event.name] = event.value
-            elif isinstance(event, StatusText):
+            if isinstance(event, StatusText):
                 self._event("statustext", event.text)
                 self.say(f"  vehicle: {event.text}")
-        if new_odometry and self._activity is not None:
-            state = self.telemetry.state()
-            if state is not None and self.telemetry.odometry is not None:
-                self._activity(state, self.telemetry.odometry)
 
     def _check_safety(self) -> None:
         """Raise FailsafeError when a monitor fires (stale estimate and heartbeat only while
@@ -456,11 +473,21 @@ class FlightSequence:
             raise AtmoError(f"interrupted ({self.signals.received}) before arming; nothing was "
                             "flown")
         if cause is None and self._monitoring:
-            now = self.telemetry.clock.now()
-            cause = (check_stale(self.telemetry, self.config.limits, now)
-                     or check_heartbeat(self.telemetry, self.config.limits, time.perf_counter()))
+            cause = self._check_links()
         if cause is not None:
             raise FailsafeError(cause)
+
+    def _check_links(self) -> str | None:
+        """Stale estimate or lost heartbeat. Before declaring either, read what the kernel
+        already holds once more: a stall of this process must not look like a silent vehicle."""
+        limits = self.config.limits
+        for attempt in range(2):
+            cause = (check_stale(self.telemetry, limits, self.telemetry.clock.now())
+                     or check_heartbeat(self.telemetry, limits, time.perf_counter()))
+            if cause is None or attempt == 1:
+                return cause
+            self._pump(0.0)
+        return None
 
     def _wait(self, condition: Callable[[], bool], timeout_s: float,
               reason: str | Callable[[], str], failsafe: bool = False,

@@ -84,6 +84,11 @@ def test_nominal_landing_of_the_shipped_policy(tmp_path):
     for _, step in steps[::25]:
         north, east, down = odometry[state_of[step["timestamp"]]]
         assert np.allclose(step["observation"][:3], [-east, -north, down], atol=1e-4)
+    # its action history (most recent first) holds the actions of the previous ticks
+    actions = log.arrays(TOPICS.policy, "action")
+    assert np.all(observations[0, 19:] == 0.0)  # reset history at the hand-over
+    assert np.allclose(observations[1:, 19:24], actions[:-1], atol=1e-6)
+    assert np.allclose(observations[2:, 24:29], actions[:-2], atol=1e-6)
     # atmo-sysid identifies the emulator's motor time constant (0.15 s) and a latency from it
     result = subprocess.run([sys.executable, "-m", "atmo_deploy.sysid.cli", "fit",
                              str(tmp_path / "flight.mcap"), "-o", str(tmp_path / "sysid"),
