@@ -12,9 +12,7 @@ grounded for the rest of the flight: motors 0, tilt rule, no more solves.
 Failures (a QP that does not converge, a diverged plan, a non-finite state) never raise: the
 controller keeps following the last feasible plan for up to ``max_hold_ticks`` ticks, then
 commands the failsafe: the hover command at the last finite tilt and tilt rate -1 (back towards
-flight, as the hardware MPC does on a solver failure). (A cold restart of the failed step from
-the measured state was tried and landed fewer of the benchmark's pushes: 46 or 36 of 64 against
-55 with the motor-lag model.)
+flight, as the hardware MPC does on a solver failure). See docs/mpc.md.
 """
 
 from __future__ import annotations
