@@ -80,6 +80,9 @@ class PacingStats:
 
 #: With ``realtime``, sleep until this long (s) before a deadline, then spin.
 SPIN_MARGIN_S = 0.001
+#: When the emulator falls this far (wall s) behind its pace, the pace is re-anchored: vehicle
+#: time then runs slower than asked rather than catching up in a burst.
+MAX_PACING_DEBT_S = 0.1
 
 
 #: SCHED_FIFO priority asked for with ``realtime`` (low: above normal tasks, below the kernel's).
@@ -247,6 +250,12 @@ class Emulator:
         if speed <= 0.0:
             return
         deadline = self._wall_start + self.time_s / speed
+        behind = time.perf_counter() - deadline
+        if behind > MAX_PACING_DEBT_S:  # cannot keep up: slow down instead of bursting later
+            self._wall_start += behind
+            if self.config.realtime:
+                self.pacing.lateness_s.append(behind)
+            return
         margin = SPIN_MARGIN_S if self.config.realtime else 0.0
         while (remaining := deadline - time.perf_counter() - margin) > 0.0:
             if self.server is not None:
