@@ -21,9 +21,28 @@ def vehicle():
     return load_vehicle(None)
 
 
+class _Statuses:
+    """Records the MPC's raw commands and its status after every tick."""
+
+    def __init__(self, inner: MPCController) -> None:
+        self.inner, self.name, self.control_period = inner, inner.name, inner.control_period
+        self.statuses: list[str] = []
+        self.commands: list[Command] = []
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.statuses, self.commands = [], []
+
+    def act(self, state: VehicleState) -> Command:
+        command = self.inner.act(state)
+        self.statuses.append(self.inner.last_status)
+        self.commands.append(command)
+        return command
+
+
 @pytest.fixture(scope="module")
 def nominal(vehicle):
-    controller = MPCController(vehicle)
+    controller = _Statuses(MPCController(vehicle))
     return controller, fly_episode(controller, vehicle, duration_s=4.0)
 
 
@@ -57,7 +76,7 @@ def test_nominal_landing_from_1_25_m(nominal):
     assert np.degrees(outcome.touchdown_tilt_rad[0]) >= 55.0
     assert outcome.touchdown_speed[0] <= 1.2
     assert outcome.final_distance[0] < 0.4
-    assert controller.last_status == "grounded"
+    assert controller.inner.last_status == "grounded"
     # Motors cut on the ground, arms on to the drive configuration.
     assert np.all(result.motors[-10:] == 0.0)
     assert result.tilt_rad[-1] > np.radians(80.0)
@@ -84,16 +103,20 @@ def test_nominal_landing_with_the_hardware_weights(vehicle):
     assert outcome.touchdown_speed[0] <= 1.2
 
 
-def test_nominal_flight_commands_are_valid(nominal):
-    _, result = nominal
-    assert np.all(result.act_ms > 0.0)
-    motors = result.motors
-    assert np.all(np.isfinite(motors)) and np.all((motors >= 0) & (motors <= 1))
+def test_nominal_flight_never_leaves_the_solver(nominal):
+    """Every tick of the nominal flight is a successful RTI step until the wheels are down, and
+    every command is within its bounds (the harness would clip an invalid one)."""
+    controller, _ = nominal
+    statuses = controller.statuses
+    grounded_from = statuses.index("grounded")
+    assert set(statuses[:grounded_from]) == {"ok"}
+    assert set(statuses[grounded_from:]) == {"grounded"}
+    assert all(command.is_valid() for command in controller.commands)
 
 
 def test_reset_makes_episodes_repeat(vehicle, nominal):
     controller, first = nominal
-    second = fly_episode(controller, vehicle, duration_s=1.0)
+    second = fly_episode(controller.inner, vehicle, duration_s=1.0)
     np.testing.assert_allclose(second.motors, first.motors[: len(second.motors)], atol=1e-9)
 
 
@@ -171,22 +194,6 @@ def test_yaw_stays_continuous_across_plus_minus_pi(vehicle):
     controller.act(_state(time_s=0.02, quat=right))
     assert np.degrees(controller.last_plan[0, 3]) == pytest.approx(181.0)
     assert np.all(np.abs(np.degrees(controller.last_plan[:, 3]) - 180.0) < 10.0)
-
-
-class _Statuses:
-    """Records the MPC's status after every tick."""
-
-    def __init__(self, inner: MPCController) -> None:
-        self.inner, self.name, self.control_period = inner, inner.name, inner.control_period
-        self.statuses: list[str] = []
-
-    def reset(self) -> None:
-        self.inner.reset()
-
-    def act(self, state: VehicleState) -> Command:
-        command = self.inner.act(state)
-        self.statuses.append(self.inner.last_status)
-        return command
 
 
 def test_hard_push_is_flown_through_failed_steps(vehicle):
