@@ -3,6 +3,7 @@ from the seed, arming is denied without an estimate, SIGINT finalises the log.""
 
 import math
 import signal
+import struct
 import subprocess
 import sys
 
@@ -70,6 +71,18 @@ def test_arming_denied_without_estimate_and_sigint_finalises_log(tmp_path):
             assert "Arming denied: estimate not ready" in client.texts
             status = client.wait_for("SYS_STATUS")
             assert not status.onboard_control_sensors_health & 0x10000000
+            # the parameter protocol: the whole list, then one by name (PX4 INT32 encoding)
+            client.link.mav.param_request_list_send(1, 1)
+            names = set()
+            while len(names) < 7:
+                value = client.wait_for("PARAM_VALUE", timeout=5)
+                assert value.param_count == 7
+                names.add(value.param_id)
+            assert {"MIS_TAKEOFF_ALT", "COM_OF_LOSS_T", "COM_OBL_RC_ACT"} <= names
+            client.link.mav.param_request_read_send(1, 1, b"COM_OBL_RC_ACT", -1)
+            action = client.wait_for("PARAM_VALUE", lambda m: m.param_id == "COM_OBL_RC_ACT")
+            assert action.param_type == 6  # MAV_PARAM_TYPE_INT32
+            assert struct.unpack("<i", struct.pack("<f", action.param_value))[0] == 5
         finally:
             client.close()
         hil.process.send_signal(signal.SIGINT)
