@@ -3,7 +3,8 @@
 :func:`fly_episode` builds the model from the vehicle (optionally with degraded rotors or
 another motor time constant), places the robot, and then, every control period: records the
 true state, hands the controller the state delayed by the observation delay (as a
-:class:`~atmo_deploy.control.VehicleState` in ENU/FLU), writes its :class:`Command` to ``ctrl``
+:class:`~atmo_deploy.control.VehicleState` in ENU/FLU, optionally with uniform noise), writes its
+:class:`Command` to ``ctrl``
 and steps the physics for one control period. Landing metrics come from the one shared
 definition, :class:`atmo_deploy.landing.TouchdownTracker`.
 """
@@ -18,6 +19,7 @@ import mujoco
 import numpy as np
 
 from atmo_deploy.control import Command, Controller, VehicleState
+from atmo_deploy.frames import euler_zyx_to_quat, quat_multiply
 from atmo_deploy.landing import LandingOutcome, TouchdownTracker
 from atmo_deploy.vehicle import (
     ModelIndex,
@@ -70,6 +72,29 @@ class Push:
 
 
 @dataclass(frozen=True)
+class ObservationNoise:
+    """Uniform noise, ``U(-1, 1) x scale`` per component, on the state handed to the controller.
+
+    The defaults are the training's observation noise (atmo-robot.md section 6.2). Attitude
+    noise is a rotation by a small angle about each body axis (the training perturbs the nine
+    rotation-matrix elements by the same 0.005).
+
+    Attributes:
+        position_m: base position (m).
+        attitude_rad: attitude, per body axis (rad).
+        velocity_m_s: linear velocity (m/s).
+        rates_rad_s: body rates (rad/s).
+        tilt_rad: tilt (rad).
+    """
+
+    position_m: float = 0.005
+    attitude_rad: float = 0.005
+    velocity_m_s: float = 0.035
+    rates_rad_s: float = 0.035
+    tilt_rad: float = 0.018
+
+
+@dataclass(frozen=True)
 class EpisodeResult:
     """Trajectory (one row per control tick, true state before the command) and outcome.
 
@@ -118,10 +143,19 @@ def _sample(data: mujoco.MjData, index: ModelIndex) -> np.ndarray:
                            [data.qpos[index.tilt_qpos[0]]]])
 
 
-def _vehicle_state(row: np.ndarray, goal_enu: np.ndarray) -> VehicleState:
-    return VehicleState(time_s=float(row[0]), position_enu=row[1:4].copy(),
-                        quat_enu_flu=row[4:8].copy(), velocity_enu=row[8:11].copy(),
-                        rates_flu=row[11:14].copy(), tilt_rad=float(row[14]),
+def _vehicle_state(row: np.ndarray, goal_enu: np.ndarray, noise: ObservationNoise | None,
+                   rng: np.random.Generator) -> VehicleState:
+    position, quat, velocity = row[1:4].copy(), row[4:8].copy(), row[8:11].copy()
+    rates, tilt = row[11:14].copy(), float(row[14])
+    if noise is not None:
+        draw = rng.uniform(-1.0, 1.0, 13)
+        position += draw[0:3] * noise.position_m
+        quat = quat_multiply(quat, euler_zyx_to_quat(*(draw[3:6] * noise.attitude_rad)))
+        velocity += draw[6:9] * noise.velocity_m_s
+        rates += draw[9:12] * noise.rates_rad_s
+        tilt += draw[12] * noise.tilt_rad
+    return VehicleState(time_s=float(row[0]), position_enu=position, quat_enu_flu=quat,
+                        velocity_enu=velocity, rates_flu=rates, tilt_rad=tilt,
                         goal_enu=goal_enu.copy())
 
 
@@ -129,7 +163,9 @@ def fly_episode(controller: Controller, vehicle: Vehicle, *,
                 initial_state: InitialState | None = None, duration_s: float = 5.0,
                 observation_delay_s: float = 0.02, push: Push | None = None,
                 rotor_efficiency: tuple[float, ...] | None = None,
-                motor_time_constant: float | None = None, seed: int = 0) -> EpisodeResult:
+                motor_time_constant: float | None = None,
+                observation_noise: ObservationNoise | None = None, seed: int = 0
+                ) -> EpisodeResult:
     """Fly ``controller`` for one episode in MuJoCo.
 
     Args:
@@ -143,14 +179,14 @@ def fly_episode(controller: Controller, vehicle: Vehicle, *,
         push: optional body-fixed force on the base.
         rotor_efficiency: per-rotor thrust and moment scale (PX4 order) of the simulated rotors.
         motor_time_constant: simulated motor time constant T_m (s); None = the vehicle's.
-        seed: seeds the episode's random generator (reserved for noise; the physics and the
-            default controller are deterministic).
+        observation_noise: noise on the state handed to the controller; None = exact.
+        seed: seeds the observation noise (the physics is deterministic).
 
     Returns:
         The trajectory and the landing outcome. The episode is cut short (terminated) only when
         the physics state stops being finite.
     """
-    del seed  # deterministic episode: no random draws yet
+    rng = np.random.default_rng(seed)
     start = initial_state or InitialState()
     sim_vehicle = _episode_vehicle(vehicle, rotor_efficiency, motor_time_constant)
     model = load_model(sim_vehicle, spawn_height=start.position_enu[2])
@@ -197,7 +233,8 @@ def fly_episode(controller: Controller, vehicle: Vehicle, *,
             terminated = True
             break
         began = time.perf_counter()
-        command: Command = controller.act(_vehicle_state(history[0], goal))
+        command: Command = controller.act(_vehicle_state(history[0], goal, observation_noise,
+                                                         rng))
         act_ms[tick] = (time.perf_counter() - began) * 1e3
         motors = np.clip(np.nan_to_num(np.asarray(command.motors, dtype=float)), 0.0, 1.0)
         tilt_rate = float(np.clip(np.nan_to_num(command.tilt_rate), -1.0, 1.0))

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from atmo_deploy.control import Command, VehicleState
-from atmo_deploy.frames import euler_zyx_to_quat, frd_to_flu, quat_to_matrix
+from atmo_deploy.frames import euler_zyx_to_quat, frd_to_flu, quat_multiply, quat_to_matrix
 from atmo_deploy.mpc import PredictionModel, mpc_state
-from atmo_deploy.simulate import InitialState, Push, fly_episode
+from atmo_deploy.simulate import InitialState, ObservationNoise, Push, fly_episode
 from atmo_deploy.vehicle import load_model, load_vehicle, static_hover_trim
 
 G = 9.81
@@ -120,3 +120,28 @@ def test_belly_landing_is_recorded(vehicle):
     start = InitialState(position_enu=(0.0, 0.0, 0.4), motor_command=(0.0, 0.0, 0.0, 0.0))
     result = fly_episode(_Constant(np.zeros(4)), vehicle, initial_state=start, duration_s=0.6)
     assert result.outcome.belly_landing[0] and not result.outcome.success[0]
+
+
+def test_observation_noise_is_bounded_and_seeded(vehicle, trim):
+    noise = ObservationNoise()
+    seen_positions = []
+    for seed in (1, 1, 2):
+        controller = _Constant(trim)
+        result = fly_episode(controller, vehicle, duration_s=0.2, observation_delay_s=0.0,
+                             observation_noise=noise, seed=seed)
+        seen = controller.seen
+        position = np.array([s.position_enu for s in seen]) - result.position_enu
+        velocity = np.array([s.velocity_enu for s in seen]) - result.velocity_enu
+        rates = np.array([s.rates_flu for s in seen]) - result.rates_flu
+        tilt = np.array([s.tilt_rad for s in seen]) - result.tilt_rad
+        conjugate = result.quat_enu_flu * np.array([1.0, -1.0, -1.0, -1.0])
+        relative = quat_multiply(conjugate, np.array([s.quat_enu_flu for s in seen]))
+        angle = 2 * np.arccos(np.clip(np.abs(relative[:, 0]), 0.0, 1.0))
+        for error, scale in ((position, noise.position_m), (velocity, noise.velocity_m_s),
+                             (rates, noise.rates_rad_s), (tilt, noise.tilt_rad),
+                             (angle, np.sqrt(3) * noise.attitude_rad)):
+            assert np.all(np.abs(error) <= scale * (1 + 1e-9))
+            assert np.max(np.abs(error)) > 0.3 * scale
+        seen_positions.append(position)
+    np.testing.assert_array_equal(seen_positions[0], seen_positions[1])
+    assert not np.allclose(seen_positions[0], seen_positions[2])
