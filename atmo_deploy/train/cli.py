@@ -4,13 +4,14 @@
                [--seed S] [--device cpu|cuda] [--resume] -o runs/NAME
     atmo-train eval --policy DIR_OR_FILE [--episodes N] [--push/--no-push]
                [--randomize/--nominal] [--motor-time-constant S] [--delay-steps K]
-               [--vehicle vehicle.yaml] [--seed S] [--json]
+               [--vehicle vehicle.yaml] [--seed S] [--edges] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -91,29 +92,40 @@ def _eval(argv: list[str]) -> int:
     parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
     parser.add_argument("--randomization", help="randomization.yaml (default: paper ranges)")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--edges", action="store_true",
+                        help="also evaluate at the low and high ends of the T_m and latency "
+                        "ranges (key 'edges')")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
     if args.episodes < 1:
         raise AtmoError("--episodes must be at least 1")
 
     from atmo_deploy.policy import load_policy
-    from atmo_deploy.train.evaluate import EvalSpec, evaluate
+    from atmo_deploy.train.evaluate import EvalSpec, edge_evaluations, evaluate
 
     policy = load_policy(args.policy)
     vehicle = load_vehicle(args.vehicle)
+    ranges = _ranges(args.randomization, vehicle)
     spec = EvalSpec(episodes=args.episodes, push=args.push, randomize=args.randomize,
                     noise=args.noise, seed=args.seed,
                     motor_time_constant=args.motor_time_constant, delay_steps=args.delay_steps)
-    summary = evaluate(policy, vehicle, spec, ranges=_ranges(args.randomization, vehicle)).summary
+    summary = evaluate(policy, vehicle, spec, ranges=ranges).summary
     summary = {**summary, "policy": str(args.policy), "push": args.push,
                "randomize": args.randomize, "noise": args.noise, "seed": args.seed,
                "motor_time_constant": args.motor_time_constant,
                "delay_steps": args.delay_steps}
+    if args.edges:
+        summary["edges"] = edge_evaluations(policy, vehicle, spec, ranges)
     if args.json:
         print(json.dumps(summary))
         return 0
     for key, value in summary.items():
-        print(f"{key:26s} {value:.4f}" if isinstance(value, float) else f"{key:26s} {value}")
+        if key == "edges":
+            for name, edge in value.items():
+                print(f"{name:26s} success {edge['success_rate']:.3f}, tilt "
+                      f"{edge['touchdown_tilt_deg_mean']}, speed {edge['touchdown_speed_mean']}")
+        else:
+            print(f"{key:26s} {value:.4f}" if isinstance(value, float) else f"{key:26s} {value}")
     return 0
 
 
@@ -126,6 +138,9 @@ def _main(argv: list[str] | None) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """Entry point of `atmo-train`."""
+    # Before torch loads OpenMP (it is imported lazily): spinning OpenMP workers made a PPO
+    # minibatch pass 5-10x slower on the shared 2-core machine (770-920 ms against 80-150 ms).
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     return run_cli("atmo-train", _main, argv)
 
 

@@ -100,7 +100,14 @@ class RewardConfig:
     distance_xy: float = 0.30
     """dt * exp(-d_xy / 0.25)."""
     descending: float = 0.30
-    """dt * exp(-(v_z + 0.5)^2 / 0.25) before contact, dt after."""
+    """dt * exp(-(v_z + target)^2 / 0.25) before contact, dt after."""
+    descent_speed: float = 0.5
+    """Target descent speed far from the ground (m/s; released 0.5)."""
+    descent_slowdown: float = 1.0
+    """Departure: near the ground the target is this (1/s) x base height, so the vehicle slows
+    before touchdown; a large value (e.g. 1e6) gives the released constant target."""
+    descent_speed_min: float = 0.15
+    """Lowest target descent speed near the ground (m/s)."""
     tilt: float = 0.40
     """dt * exp(-(tilt - pi/2)^2 / tilt_width) (2db3e793: 0.40, HEAD: 0.80 times a height gate)."""
     tilt_width: float = 1.0

@@ -198,13 +198,16 @@ def evaluate(policy: Any, vehicle: Vehicle, spec: EvalSpec, env_config: EnvConfi
         vehicle: the vehicle to fly.
         spec: what to evaluate.
         env_config: task settings (default: :class:`EnvConfig`; ``num_envs``, ``randomize``,
-            ``push`` and ``observation_noise`` are taken from ``spec``).
+            ``push`` and ``observation_noise`` are taken from ``spec``, ``tilt_rate_min`` from
+            a bundle's metadata).
         ranges: randomisation ranges (default: the paper's around ``vehicle``).
     """
     run = as_policy_fn(policy)
     base = env_config or EnvConfig()
     config = dataclasses.replace(base, num_envs=spec.episodes, randomize=spec.randomize,
                                  push=spec.push, observation_noise=spec.noise)
+    if hasattr(run, "tilt_rate_min"):  # a bundle knows its action mapping
+        config = dataclasses.replace(config, tilt_rate_min=run.tilt_rate_min)
     env = AtmoEnv(vehicle, config, RewardConfig(), ranges or default_ranges(vehicle),
                   seed=spec.seed)
     env.reset(np.arange(spec.episodes), _episodes(env, spec, vehicle))
@@ -219,3 +222,19 @@ def evaluate(policy: Any, vehicle: Vehicle, spec: EvalSpec, env_config: EnvConfi
         obs = step.policy_obs
     outcome = tracker.outcome()
     return EvalResult(outcome=outcome, terminated=outcome.terminated, summary=summarize(outcome))
+
+
+def edge_evaluations(policy: Any, vehicle: Vehicle, spec: EvalSpec, ranges: DomainRanges
+                     ) -> dict[str, dict[str, Any]]:
+    """``spec`` evaluated with T_m fixed at the low and high ends of its range, and with the
+    latency fixed at the shortest and longest delay of its range (whole control steps); other
+    parameters stay as ``spec`` says. Keys like ``"T_m=0.10s"``, ``"delay=2steps"``."""
+    period = vehicle.simulation.control_period
+    cases = {}
+    for value in (ranges.motor_time_constant.low, ranges.motor_time_constant.high):
+        cases[f"T_m={value:.2f}s"] = dataclasses.replace(spec, motor_time_constant=value)
+    for value in (ranges.observation_delay.low, ranges.observation_delay.high):
+        steps = int(np.rint(value / period))
+        cases[f"delay={steps}steps"] = dataclasses.replace(spec, delay_steps=steps)
+    return {name: evaluate(policy, vehicle, case, ranges=ranges).summary
+            for name, case in cases.items()}

@@ -110,10 +110,17 @@ def distance_xy(x: RewardInputs, cfg: RewardConfig) -> np.ndarray:
     return x.dt * np.exp(-x.distance_xy / 0.25)
 
 
+def descent_target(height: np.ndarray, cfg: RewardConfig) -> np.ndarray:
+    """Target descent speed (m/s, positive down): ``descent_speed``, slowed near the ground to
+    ``descent_slowdown`` x height but not below ``descent_speed_min`` (released: 0.5 always)."""
+    return np.clip(cfg.descent_slowdown * height, cfg.descent_speed_min, cfg.descent_speed)
+
+
 def descending(x: RewardInputs, cfg: RewardConfig) -> np.ndarray:
-    """dt * exp(-(v_z + 0.5)^2 / 0.25) before the first contact, dt after (0.5 m/s descent)."""
+    """dt * exp(-(v_z + target)^2 / 0.25) before the first contact, dt after."""
     vz = x.velocity_enu[:, 2]
-    return x.dt * np.exp(-((vz + 0.5) ** 2) * ~x.first_contact / 0.25)
+    target = descent_target(x.height, cfg)
+    return x.dt * np.exp(-((vz + target) ** 2) * ~x.first_contact / 0.25)
 
 
 def tilt(x: RewardInputs, cfg: RewardConfig) -> np.ndarray:

@@ -131,7 +131,8 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
         wall = time.perf_counter() - start
         if wall >= next_eval or state["env_steps"] >= run.max_env_steps \
                 or wall >= run.max_wall_time_s:
-            _evaluate_into(state, alg, vehicle, config, ranges, seed, wall)
+            _evaluate_into(state, alg, vehicle, config, ranges, seed, wall, out,
+                           randomization_source)
             next_eval = wall + run.eval_interval_s
         if state["env_steps"] >= run.max_env_steps or wall >= run.max_wall_time_s:
             break
@@ -186,7 +187,10 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
 
 
 def _evaluate_into(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: TrainConfig,
-                   ranges: DomainRanges, seed: int, wall: float) -> None:
+                   ranges: DomainRanges, seed: int, wall: float, out: Path,
+                   randomization_source: str | None) -> None:
+    """Periodic deterministic evaluation; a new best policy is exported at once, so a long
+    run always has a usable bundle in ``out/policy``."""
     policy = DeterministicPolicy(alg.get_policy()).eval()
     spec = EvalSpec(episodes=config.run.eval_episodes, seed=10_000 + seed + state["iteration"])
     summary = evaluate(policy, vehicle, spec, config.env, ranges).summary
@@ -195,12 +199,43 @@ def _evaluate_into(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: Tr
            "iteration": state["iteration"], **{k: summary[k] for k in CURVE_FIELDS[3:7]},
            "score": score}
     state["curve"].append(row)
+    _write_curve(state, seed, out)
     tqdm.write(f"eval @ {wall:7.1f} s, {state['env_steps']:>10d} steps: success "
                f"{summary['success_rate']:.3f}, tilt {summary['touchdown_tilt_deg_mean']}, "
                f"speed {summary['touchdown_speed_mean']}, score {score:.3f}")
     if score >= state["best_score"]:
         state["best_score"] = score
         state["best_actor"] = {k: v.clone() for k, v in alg.get_policy().state_dict().items()}
+        if state["iteration"] > 0:
+            state["wall_s"] = wall
+            _write_bundle(policy, state, vehicle, config, ranges, seed, out,
+                          randomization_source, spec, summary)
+
+
+def _write_curve(state: dict[str, Any], seed: int, out: Path) -> None:
+    with (out / "curve.csv").open("w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(CURVE_FIELDS))
+        writer.writeheader()
+        writer.writerows(state["curve"])
+    plot_curves({f"seed {seed}": read_curve(out / "curve.csv")}, out / "curve.png")
+
+
+def _write_bundle(policy: DeterministicPolicy, state: dict[str, Any], vehicle: Vehicle,
+                  config: TrainConfig, ranges: DomainRanges, seed: int, out: Path,
+                  randomization_source: str | None, spec: EvalSpec,
+                  evaluation: dict[str, Any]) -> Path:
+    metadata = bundle_metadata(
+        vehicle.simulation.control_period, config.env.tilt_rate_min,
+        vehicle=vehicle.to_dict(),
+        randomization={"source": randomization_source or "paper defaults",
+                       **ranges.to_dict()},
+        training={"env_steps": state["env_steps"], "iterations": state["iteration"],
+                  "wall_time_s": round(state["wall_s"], 1), "seed": seed,
+                  "best_eval_score": state["best_score"], "config": config.to_dict()},
+        evaluation={"episodes": spec.episodes, "push": spec.push, "randomize": spec.randomize,
+                    "deterministic": True, "seed": spec.seed, **evaluation},
+    )
+    return export_bundle(policy, out / "policy", metadata)
 
 
 def _export_best(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: TrainConfig,
@@ -212,22 +247,8 @@ def _export_best(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: Trai
     policy = DeterministicPolicy(actor).eval()
     spec = EvalSpec(episodes=config.run.final_eval_episodes, seed=20_000 + seed)
     evaluation = evaluate(policy, vehicle, spec, config.env, ranges).summary
-    with (out / "curve.csv").open("w", newline="") as f:
-        writer = csv.DictWriter(f, fieldnames=list(CURVE_FIELDS))
-        writer.writeheader()
-        writer.writerows(state["curve"])
-    plot_curves({f"seed {seed}": read_curve(out / "curve.csv")}, out / "curve.png")
-    metadata = bundle_metadata(
-        vehicle.simulation.control_period, config.env.tilt_rate_min,
-        vehicle=vehicle.to_dict(),
-        randomization={"source": randomization_source or "paper defaults",
-                       **ranges.to_dict()},
-        training={"env_steps": state["env_steps"], "iterations": state["iteration"],
-                  "wall_time_s": round(state["wall_s"], 1), "seed": seed,
-                  "best_eval_score": state["best_score"], "config": config.to_dict()},
-        evaluation={"episodes": spec.episodes, "push": True, "randomize": True,
-                    "deterministic": True, "seed": spec.seed, **evaluation},
-    )
-    bundle = export_bundle(policy, out / "policy", metadata)
+    _write_curve(state, seed, out)
+    bundle = _write_bundle(policy, state, vehicle, config, ranges, seed, out,
+                           randomization_source, spec, evaluation)
     return TrainResult(bundle=bundle, env_steps=state["env_steps"], wall_s=state["wall_s"],
                        evaluation=evaluation, curve=state["curve"])

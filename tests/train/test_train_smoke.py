@@ -24,7 +24,7 @@ SMOKE = {
     "ppo": {"horizon": 16},
     "run": {"max_env_steps": 256 * 16 * ITERATIONS, "max_wall_time_s": 150.0,
             "eval_interval_s": 1000.0, "eval_episodes": 64, "final_eval_episodes": 64,
-            "checkpoint_interval": 20},
+            "checkpoint_interval": 20, "torch_threads": 1},
 }
 
 
