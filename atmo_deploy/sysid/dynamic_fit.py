@@ -199,6 +199,17 @@ def fit_rise_fall(data: LagData, start: LagFit, resolution_s: float,
                   fitted, *_quality(data, total), delay_reps, rise_reps, fall_reps)
 
 
+def step_directions(data: LagData) -> tuple[int, int]:
+    """Numbers of upward and downward command changes (>= 1 % of the range) in the measured
+    span; the rise/fall model needs both."""
+    basis = data.basis[0]
+    inside = (data.command_time_s >= data.measurement_time_s[0]) & (
+        data.command_time_s <= data.measurement_time_s[-1])
+    changes = np.diff(basis)[inside[1:]]
+    threshold = 0.01 * max(float(np.ptp(basis)), 1e-12)
+    return int(np.sum(changes >= threshold)), int(np.sum(changes <= -threshold))
+
+
 def _onsets(data: LagData) -> int:
     """Command changes of at least 1 % of the command range inside the measured span: the
     independent pieces of information about the delay (its few-sample correction uses them)."""

@@ -14,7 +14,13 @@ import numpy as np
 
 from atmo_deploy.errors import AtmoError
 from atmo_deploy.flightlog import TOPICS, FlightLog
-from atmo_deploy.sysid.dynamic_fit import LagData, LagFit, fit_delay_and_lag, fit_rise_fall
+from atmo_deploy.sysid.dynamic_fit import (
+    LagData,
+    LagFit,
+    fit_delay_and_lag,
+    fit_rise_fall,
+    step_directions,
+)
 from atmo_deploy.sysid.estimate import (
     Estimate,
     bootstrap_rows,
@@ -23,7 +29,7 @@ from atmo_deploy.sysid.estimate import (
     r_squared,
 )
 from atmo_deploy.sysid.lag_model import event_grid, lagged_response
-from atmo_deploy.vehicle import Vehicle
+from atmo_deploy.vehicle import NUM_ROTORS, Vehicle
 
 RATE_FACTOR = 10.0  # minimum telemetry rate = RATE_FACTOR / T_m
 MAX_MOTOR_SAMPLES = 20_000  # ESC samples per motor used by the lag fit (middle of the log)
@@ -34,6 +40,7 @@ STEADY_RATE_RAD_S = 0.5  # |gyro| below this counts as steady flight
 AIRBORNE_FRACTION = 0.5  # thrust balance above half the weight counts as airborne
 MIN_SEGMENT_S = 1.0
 MAX_CLOCK_OFFSET_S = 1.0
+MIN_DIRECTION_STEPS = 3  # rise and fall each need this many command changes
 
 
 @dataclass
@@ -104,12 +111,14 @@ def fit_flight(log: FlightLog, name: str, settings: FlightSettings) -> FlightFit
 
 
 def _commands(log: FlightLog, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
-    """Command times (s) and controls (n x motors, NaN = disarmed -> 0)."""
+    """Command times (s) and controls of the vehicle's motors (n x 4, NaN = disarmed -> 0).
+
+    Columns are PX4 motor slots 1..NUM_ROTORS; slots that are never set (all NaN or all 0)
+    beyond them are ignored.
+    """
     times, clock = _times_s(log, topic)
-    control = log.arrays(topic, "control").astype(np.float64)
-    motors = np.flatnonzero(np.isfinite(control).any(axis=0))
-    control = np.clip(np.nan_to_num(control[:, motors], nan=0.0), 0.0, 1.0)
-    return times, control, clock
+    control = log.arrays(topic, "control").astype(np.float64)[:, :NUM_ROTORS]
+    return times, np.clip(np.nan_to_num(control, nan=0.0), 0.0, 1.0), clock
 
 
 def _null_lag(reason: str, name: str) -> list[Estimate]:
@@ -159,6 +168,8 @@ def _fit_motor_lags(log: FlightLog, command_topic: str | None, has_esc: bool,
     resolution = 1.0 / rate
     fits: list[MotorFit] = []
     for motor in range(min(control.shape[1], rpm.shape[1])):
+        if not np.any(control[:, motor]):
+            continue
         if np.std(fraction[:, motor]) < MIN_EXCITATION:
             result.warnings.append(f"{name}: motor {motor + 1} command nearly constant "
                                    f"(std {np.std(fraction[:, motor]):.3g}); skipped")
@@ -166,7 +177,9 @@ def _fit_motor_lags(log: FlightLog, command_topic: str | None, has_esc: bool,
         data = _motor_data(command_time, fraction[:, motor], esc_time, rpm[:, motor])
         symmetric = fit_delay_and_lag(data, DELAY_MAX_S, resolution, nominal,
                                       seed=settings.seed)
-        rise_fall = fit_rise_fall(data, symmetric, resolution, seed=settings.seed)
+        ups, downs = step_directions(data)
+        rise_fall = fit_rise_fall(data, symmetric, resolution, seed=settings.seed) \
+            if min(ups, downs) >= MIN_DIRECTION_STEPS else symmetric
         fits.append(MotorFit(motor, data, symmetric, rise_fall))
     if not fits:
         result.estimates.extend(_null_lag("motor commands nearly constant (no excitation)",

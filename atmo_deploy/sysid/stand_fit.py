@@ -9,7 +9,13 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from atmo_deploy.errors import AtmoError
-from atmo_deploy.sysid.dynamic_fit import LagData, LagFit, fit_delay_and_lag, fit_rise_fall
+from atmo_deploy.sysid.dynamic_fit import (
+    LagData,
+    LagFit,
+    fit_delay_and_lag,
+    fit_rise_fall,
+    step_directions,
+)
 from atmo_deploy.sysid.estimate import (
     Estimate,
     linear_block_bootstrap,
@@ -190,12 +196,18 @@ def _fit_dynamics(data: StandData, order: np.ndarray, steps: StepTable, result: 
     resolution = 1.0 / rate
     symmetric = fit_delay_and_lag(symmetric_data, DELAY_MAX_S, resolution, nominal,
                                   seed=settings.seed)
-    rise_fall = fit_rise_fall(LagData(symmetric_data.command_time_s,
-                                      fraction[step_starts][None, :], symmetric_data.
-                                      measurement_time_s, symmetric_data.measurement, block),
-                              symmetric, resolution, seed=settings.seed)
-    asymmetric = (rise_fall.rise_ci95[1] < rise_fall.fall_ci95[0]
-                  or rise_fall.fall_ci95[1] < rise_fall.rise_ci95[0])
+    single = LagData(symmetric_data.command_time_s, fraction[step_starts][None, :],
+                     symmetric_data.measurement_time_s, symmetric_data.measurement, block)
+    ups, downs = step_directions(single)
+    if min(ups, downs) < MIN_STEPS:
+        result.warnings.append(f"{name}: {ups} upward and {downs} downward steps; rise and "
+                               f"fall constants need {MIN_STEPS} of each, reported as T_m")
+        rise_fall = symmetric
+    else:
+        rise_fall = fit_rise_fall(single, symmetric, resolution, seed=settings.seed)
+    asymmetric = rise_fall is not symmetric and (
+        rise_fall.rise_ci95[1] < rise_fall.fall_ci95[0]
+        or rise_fall.fall_ci95[1] < rise_fall.rise_ci95[0])
     chosen = rise_fall if asymmetric else symmetric
     result.dynamics = (symmetric_data, symmetric, rise_fall)
     if rate < RATE_FACTOR / symmetric.time_constant_s:

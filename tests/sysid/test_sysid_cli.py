@@ -60,6 +60,14 @@ def test_fit_sample_log_writes_all_outputs(tmp_path: Path) -> None:
 def test_fit_stand_and_flight_together(tmp_path: Path) -> None:
     flight = tmp_path / "flight.mcap"
     assert _run("simulate-flight", flight, "--duration", "15", "--seed", "4").returncode == 0
+    from rosbags.highlevel import AnyReader  # an independent reader of the generated log
+
+    with AnyReader([flight]) as reader:
+        esc = [c for c in reader.connections if c.topic == "/fmu/out/esc_status"]
+        first = next(reader.messages(connections=esc))
+        assert reader.deserialize(first[2], esc[0].msgtype).esc[0].esc_rpm > 1000
+        assert {c.msgtype for c in reader.connections} >= {"px4_msgs/msg/ActuatorMotors",
+                                                           "px4_msgs/msg/SensorCombined"}
     out = tmp_path / "out"
     result = _run("fit", SAMPLE, flight, "-o", out, "--no-plots")
     assert result.returncode == 0, result.stderr

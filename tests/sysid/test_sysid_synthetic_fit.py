@@ -124,7 +124,8 @@ def test_flight_esc_at_20_hz_is_too_slow_for_t_m(tmp_path: Path) -> None:
 
 
 def _recorder_log(path: Path, truth: MotorTruth) -> None:
-    """ActuatorMotors + EscStatus written as a ROS 2 recorder would (mcap + mcap_ros2)."""
+    """ActuatorMotors + EscStatus written as a ROS 2 recorder would (mcap + mcap_ros2); unused
+    motor slots are 0 (as a MAVLink bridge fills them), not PX4's NaN."""
     rng = np.random.default_rng(0)
     command_times = np.arange(0.0, 20.0, 0.01) + 2.0
     commands = np.repeat(rng.uniform(0.3, 0.7, len(command_times) // 25), 25)
@@ -146,7 +147,7 @@ def _recorder_log(path: Path, truth: MotorTruth) -> None:
         channel, encode = channels[TOPICS.actuator_motors_in]
         for k, (t, u) in enumerate(zip(command_times, commands, strict=True)):
             message = {"timestamp": int(t * 1e6), "timestamp_sample": int(t * 1e6),
-                       "reversible_flags": 0, "control": [float(u)] * 4 + [math.nan] * 8}
+                       "reversible_flags": 0, "control": [float(u)] * 4 + [0.0] * 8}
             writer.add_message(channel, int(t * 1e9), encode(message), int(t * 1e9), k)
         channel, encode = channels[TOPICS.esc_status]
         report = {"timestamp": 0, "esc_errorcount": 0, "esc_voltage": 0.0, "esc_current": 0.0,
