@@ -247,3 +247,28 @@ def test_missing_file_and_bad_fields(tmp_path: Path) -> None:
             log.write(TOPICS.tilt_angle, "atmo_msgs/msg/TiltCommand", {}, 0)
     assert read_flight_log(tmp_path / "x.mcap").arrays(TOPICS.tilt_angle, "angle").tolist() == [
         1.0]
+
+
+def test_schema_text_is_ros2msg_with_dependency_block() -> None:
+    """rosbag2 message_definition_encoding: top-level text, 80 '=', 'MSG: pkg/msg/Type', text."""
+    text = packaged_schema_text(ESC)
+    top, dependency = text.split("=" * 80 + "\n")
+    assert top.startswith("uint64 timestamp # [us] Time since system start")
+    assert "EscReport[12] esc" in top
+    assert dependency.startswith("MSG: px4_msgs/msg/EscReport\nuint64 timestamp")
+    assert text.count("=" * 80) == 1
+    assert packaged_schema_text(MOTORS).count("MSG:") == 0
+
+
+def test_open_writer_flushes_within_the_interval(tmp_path: Path) -> None:
+    path = tmp_path / "open.mcap"
+    log = FlightLogWriter(path, flush_interval_s=0.2)
+    try:
+        log.write(TOPICS.tilt_command, "atmo_msgs/msg/TiltCommand", {"rate": 0.5}, 10)
+        time.sleep(0.6)
+        reading = read_flight_log(path)  # the writer is still open: no footer yet
+        assert reading.arrays(TOPICS.tilt_command, "rate").tolist() == [0.5]
+        assert any("without a footer" in w for w in reading.warnings)
+    finally:
+        log.close()
+    assert read_flight_log(path).warnings == []
