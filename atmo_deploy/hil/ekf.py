@@ -10,7 +10,8 @@ time horizon: IMU samples are buffered, the filter is propagated up to a measure
 time when it arrives (strapdown per sample, one covariance prediction for the interval) and
 updated there, and the published estimate is the filter state carried
 forward to the newest IMU sample by strapdown integration over the buffered samples (the
-output predictor), recomputed after every update.
+output predictor): each update's correction is carried to it to first order, and every
+:data:`RESYNC_UPDATES` updates it is recomputed exactly.
 """
 
 from __future__ import annotations
@@ -38,6 +39,9 @@ _H[3:6, 6:9] = np.eye(3)
 _ZEROS6 = np.zeros((6, 1))
 _IDENTITY3 = np.eye(3)
 
+#: Every this many updates the output predictor is recomputed exactly from the horizon state
+#: (in between it receives each correction to first order).
+RESYNC_UPDATES = 10
 #: Longest the filter horizon may lag the newest IMU sample (s); older samples are fused blind.
 MAX_HORIZON_LAG_S = 0.1
 
@@ -162,8 +166,11 @@ class PoseEkf:
         while self._buffer and self._buffer[0].time_s <= sample.time_s + 1e-9:
             due.append(self._buffer.popleft())
         self._advance_horizon(due)
-        self._update(sample)
-        self._rebuild_output()
+        correction = self._update(sample)
+        if self._updates % RESYNC_UPDATES == 0:
+            self._rebuild_output()
+        else:
+            self._correct_output(correction)
 
     def estimate(self, now_s: float) -> Estimate | None:
         """The current estimate at vehicle time ``now_s``, or None before the first mocap."""
@@ -234,7 +241,7 @@ class PoseEkf:
         self._filter.Q = self._process_noise * dt
         self._filter.predict()
 
-    def _update(self, sample: MocapSample) -> None:
+    def _update(self, sample: MocapSample) -> np.ndarray:
         state = self._state
         error_quat = multiply(conjugate(state.quat), sample.quat_enu_flu)
         if error_quat[0] < 0.0:
@@ -252,6 +259,18 @@ class PoseEkf:
         self._filter.x = np.zeros((15, 1))
         self._updates += 1
         self._last_update_s = sample.time_s
+        return correction
+
+    def _correct_output(self, correction: np.ndarray) -> None:
+        """Carry an update's correction to the output predictor to first order: the position
+        also moves by the velocity correction times the output's lead over the horizon."""
+        output, state = self._output, self._state
+        lead = output.time_s - state.time_s
+        output.position += correction[0:3] + correction[3:6] * lead
+        output.velocity += correction[3:6]
+        output.quat = rotate_body(output.quat, correction[6:9])
+        output.accel_bias = state.accel_bias.copy()
+        output.gyro_bias = state.gyro_bias.copy()
 
     def _rebuild_output(self) -> None:
         output = self._state.copy()
