@@ -7,6 +7,7 @@ report's ``failsafe`` field and a ``failsafe`` event in the flight log. Times ar
 
 from __future__ import annotations
 
+import math
 import signal
 from dataclasses import dataclass
 from types import FrameType
@@ -22,7 +23,7 @@ class SafetyLimits:
     """Failsafe thresholds (the training envelope of the paper and the released code).
 
     Attributes:
-        stale_estimate_s: longest gap between ODOMETRY samples (vehicle s).
+        stale_estimate_s: longest time without an ODOMETRY arriving (vehicle s).
         heartbeat_timeout_s: longest gap between the vehicle's HEARTBEATs (wall s; MAVSDK's
             connection timeout).
         max_distance_xy_m: largest horizontal distance from the goal (m).
@@ -84,14 +85,23 @@ def check_telemetry(telemetry: Telemetry, limits: SafetyLimits,
     return None
 
 
-def check_stale(telemetry: Telemetry, limits: SafetyLimits, now_s: float) -> str | None:
-    """In flight: the latest ODOMETRY is older than ``stale_estimate_s`` of vehicle time."""
+def odometry_silence_s(telemetry: Telemetry, wall_s: float) -> float:
+    """Vehicle time since the last ODOMETRY arrived (s): the wall time since its reception
+    at the vehicle clock's rate. Unlike "now - stamp" it does not grow with a constant
+    transport latency, nor with the offset error of the clock estimate."""
     odo = telemetry.odometry
     if odo is None:
+        return math.inf
+    return telemetry.clock.rate * max(0.0, wall_s - odo.received_s)
+
+
+def check_stale(telemetry: Telemetry, limits: SafetyLimits, wall_s: float) -> str | None:
+    """In flight: no ODOMETRY arrived for ``stale_estimate_s`` of vehicle time."""
+    if telemetry.odometry is None:
         return "no state estimate"
-    age = now_s - odo.time_us * 1e-6
-    if age > limits.stale_estimate_s:
-        return f"stale estimate: no ODOMETRY for {age * 1e3:.0f} ms"
+    silence = odometry_silence_s(telemetry, wall_s)
+    if silence > limits.stale_estimate_s:
+        return f"stale estimate: no ODOMETRY for {silence * 1e3:.0f} ms"
     return None
 
 

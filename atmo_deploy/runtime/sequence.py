@@ -45,6 +45,7 @@ from atmo_deploy.runtime.safety import (
     check_heartbeat,
     check_stale,
     check_telemetry,
+    odometry_silence_s,
 )
 from atmo_deploy.runtime.telemetry import Telemetry
 from atmo_deploy.vehicle import Vehicle, load_model, static_hover_trim
@@ -380,7 +381,8 @@ class FlightSequence:
         if self._offboard_start_s is not None:
             self.report.offboard_s = now - self._offboard_start_s
         if cause.startswith("stale estimate") and self.telemetry.odometry is not None:
-            self.report.failsafe_latency_ms = (now - self.telemetry.odometry.time_us * 1e-6) * 1e3
+            silence = odometry_silence_s(self.telemetry, time.perf_counter())
+            self.report.failsafe_latency_ms = round(silence * 1e3, 1)
         mode = self.config.failsafe_mode
         self._event("failsafe", cause)
         self.say(f"FAILSAFE: {cause} -> commanding {mode.name}, actuator stream stopped")
@@ -482,7 +484,7 @@ class FlightSequence:
         already holds once more: a stall of this process must not look like a silent vehicle."""
         limits = self.config.limits
         for attempt in range(2):
-            cause = (check_stale(self.telemetry, limits, self.telemetry.clock.now())
+            cause = (check_stale(self.telemetry, limits, time.perf_counter())
                      or check_heartbeat(self.telemetry, limits, time.perf_counter()))
             if cause is None or attempt == 1:
                 return cause

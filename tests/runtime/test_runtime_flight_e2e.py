@@ -116,9 +116,10 @@ def test_telemetry_cut_fails_safe_within_150_ms_and_the_vehicle_lands_itself(tmp
     code, report, stdout = _fly(tmp_path, "--hil-log", str(truth), "--scenario", _scenario(
         tmp_path, telemetry_dropouts=[[CUT_START_S, CUT_END_S]]))
     assert code == 1, stdout
+    assert report["offboard_start_s"] is not None, stdout
     assert report["offboard_start_s"] < CUT_START_S, "the cut must fall in offboard"
     assert report["failsafe"].startswith("stale estimate"), stdout
-    assert report["failsafe_latency_ms"] <= 150.0
+    assert report["failsafe_latency_ms"] <= 150.0, stdout
     assert report["landed_by"] == "failsafe"
     log = read_flight_log(truth)
     events = log.messages(TOPICS.events)

@@ -102,9 +102,12 @@ def test_pre_arm_checks_refuse_slow_telemetry_missing_tilt_and_bad_values():
 
 def test_stale_estimate_fires_after_100_ms_of_vehicle_time():
     telemetry = Telemetry(goal_enu=np.zeros(3))
-    telemetry.update(_odometry(2_000_000, 0.0))
-    assert check_stale(telemetry, LIMITS, 2.099) is None
-    assert "101 ms" in check_stale(telemetry, LIMITS, 2.101)
+    for k in range(100):  # --speed 2: 10 ms of vehicle time every 5 ms of wall time
+        telemetry.update(_odometry(2_000_000 + k * 10_000, 50.0 + k * 0.005))
+    last = 50.0 + 99 * 0.005
+    assert telemetry.clock.rate == pytest.approx(2.0, rel=0.01)
+    assert check_stale(telemetry, LIMITS, last + 0.049) is None  # 98 ms of vehicle time
+    assert "102 ms" in check_stale(telemetry, LIMITS, last + 0.051)
 
 
 def test_heartbeat_loss_fires_after_the_timeout():
