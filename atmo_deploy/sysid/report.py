@@ -194,7 +194,7 @@ def format_table(combined: Combined) -> str:
     rows = [("parameter", "value", "95 % interval", "unit", "method", "n", "fit")]
     for name, e in combined.parameters.items():
         if e.value is None:
-            rows.append((name, "null", "-", e.unit, (e.reason or "")[:70], "-", "-"))
+            rows.append((name, "null", "-", e.unit, (e.reason or "")[:100], "-", "-"))
             continue
         interval = f"[{e.ci95[0]:.4g}, {e.ci95[1]:.4g}]" if e.ci95 else "-"
         quality = ", ".join(f"{k} {v:.4g}" for k, v in e.quality.items()
