@@ -1,8 +1,8 @@
 """The emulator's MAVLink 2 endpoint: PX4 impersonation over UDP (see ``docs/mavlink.md``).
 
 Receives and dispatches commands, parameters and actuator setpoints; schedules the telemetry
-streams on vehicle time; applies the scenario's link faults in both directions. Conversion
-from the emulator's ENU/FLU state to NED/FRD happens here, through :mod:`atmo_deploy.frames`.
+streams (built by :mod:`atmo_deploy.hil.telemetry`) on vehicle time; applies the scenario's
+link faults in both directions.
 """
 
 from __future__ import annotations
@@ -14,28 +14,17 @@ os.environ.setdefault("MAVLINK20", "1")
 import math
 import select
 import socket
-import struct
 import time
-from collections.abc import Callable
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from atmo_deploy.errors import AtmoError
-from atmo_deploy.frames import (
-    enu_to_ned,
-    flu_to_frd,
-    ned_to_geodetic,
-    quat_enu_flu_to_ned_frd_one,
-)
 from atmo_deploy.hil.commander import (
     ACCEPTED,
     DENIED,
-    ORIGIN_ALTITUDE_AMSL,
-    ORIGIN_LAT_DEG,
-    ORIGIN_LON_DEG,
     SEVERITY_WARNING,
     UNSUPPORTED,
     Message,
@@ -43,6 +32,7 @@ from atmo_deploy.hil.commander import (
 from atmo_deploy.hil.link_faults import FaultyChannel
 from atmo_deploy.hil.px4_modes import mode_from_command
 from atmo_deploy.hil.px4_params import encode_param_value
+from atmo_deploy.hil.telemetry import MSG_ESC_STATUS, TelemetryBuilder
 
 if TYPE_CHECKING:
     from atmo_deploy.hil.emulator import Emulator
@@ -56,48 +46,7 @@ CLIENT_TIMEOUT_S = 3.0
 #: Packets read per physics step at most; a flood beyond it is left to the kernel.
 MAX_PACKETS_PER_STEP = 500
 FORCE_ARM_MAGIC = 21196
-BATTERY_VOLTAGE_V = 16.0
-
-# SYS_STATUS sensor bits
-_SENSORS = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-            | mavlink2.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-            | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS | mavlink2.MAV_SYS_STATUS_AHRS
-            | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
-_ALWAYS_HEALTHY = (mavlink2.MAV_SYS_STATUS_SENSOR_3D_GYRO
-                   | mavlink2.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-                   | mavlink2.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS)
-_CAPABILITIES = (mavlink2.MAV_PROTOCOL_CAPABILITY_MAVLINK2
-                 | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                 | mavlink2.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                 | mavlink2.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE)
-FLIGHT_SW_VERSION = 0x010F00FF
-
-MSG_ESC_STATUS = 291
 MAVLINK2_MAGIC = bytes([mavlink2.PROTOCOL_MARKER_V2])
-
-
-class EscStatusMessage(mavlink2.MAVLink_message):
-    """ESC_STATUS (291) as in upstream MAVLink ``common.xml``; pymavlink 2.4.50 lacks it."""
-
-    id = MSG_ESC_STATUS
-    msgname = "ESC_STATUS"
-    fieldnames: ClassVar[list[str]] = ["index", "time_usec", "rpm", "voltage", "current"]
-    ordered_fieldnames: ClassVar[list[str]] = ["time_usec", "rpm", "voltage", "current", "index"]
-    crc_extra = 10
-    unpacker = struct.Struct("<Q4i4f4fB")
-
-    def __init__(self, index: int, time_usec: int, rpm: list[int], voltage: list[float],
-                 current: list[float]) -> None:
-        mavlink2.MAVLink_message.__init__(self, MSG_ESC_STATUS, "ESC_STATUS")
-        self._fieldnames = self.fieldnames
-        self.index, self.time_usec = index, time_usec
-        self.rpm, self.voltage, self.current = rpm, voltage, current
-
-    def pack(self, mav: mavlink2.MAVLink, force_mavlink1: bool = False) -> bytes:
-        """Serialise into a MAVLink 2 frame with ``mav``'s sequence and ids."""
-        payload = self.unpacker.pack(self.time_usec, *self.rpm, *self.voltage, *self.current,
-                                     self.index)
-        return self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1)
 
 
 @dataclass
@@ -161,20 +110,15 @@ class MavlinkServer:
         self._incoming: FaultyChannel[tuple[bytes, tuple[str, int]]] = FaultyChannel(
             scenario.commands, rng_in)
         self.stats = {"received": 0, "bad": 0, "ignored": 0, "sent": 0, "send_errors": 0}
-        self._senders: dict[int, Callable[[Emulator], mavlink2.MAVLink_message | None]] = {
-            mavlink2.MAVLINK_MSG_ID_HEARTBEAT: self._heartbeat,
-            mavlink2.MAVLINK_MSG_ID_SYS_STATUS: self._sys_status,
-            mavlink2.MAVLINK_MSG_ID_SYSTEM_TIME: self._system_time,
-            mavlink2.MAVLINK_MSG_ID_ODOMETRY: self._odometry,
-            mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: self._attitude_quaternion,
-            mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED: self._local_position,
-            mavlink2.MAVLINK_MSG_ID_ACTUATOR_OUTPUT_STATUS: self._actuator_output_status,
-            MSG_ESC_STATUS: self._esc_status,
-            mavlink2.MAVLINK_MSG_ID_DEBUG_VECT: self._tilt,
-            mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: self._extended_sys_state,
-            mavlink2.MAVLINK_MSG_ID_HOME_POSITION: self._home_position,
-            mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION: self._autopilot_version,
-        }
+        self._telemetry = TelemetryBuilder(self._mav, self.stats)
+        self._senders = dict(self._telemetry.builders)
+        heartbeat = self._senders[mavlink2.MAVLINK_MSG_ID_HEARTBEAT]
+
+        def heartbeat_and_bookkeeping(emulator: Emulator) -> mavlink2.MAVLink_message:
+            self._forget_silent_clients(emulator)
+            return heartbeat(emulator)
+
+        self._senders[mavlink2.MAVLINK_MSG_ID_HEARTBEAT] = heartbeat_and_bookkeeping
         rates_hz = {
             mavlink2.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
             mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
@@ -190,7 +134,6 @@ class MavlinkServer:
         self._streams = {msg_id: Stream(round(1e6 / hz), round(1e6 / hz))
                          for msg_id, hz in rates_hz.items()}
         self._step_us = emulator.physics.dt_us
-        self._ned_cache: tuple[int, dict[str, np.ndarray]] | None = None
         self._blocked = False
         self._next_stream_us = 0
 
@@ -442,150 +385,18 @@ class MavlinkServer:
                 emulator.commander.events.append(("param", f"{name}={params[name]:g}"))
             self._send(emulator, self._param_value(emulator, name))
 
-    def _param_value(self, emulator: Emulator, name: str) -> mavlink2.MAVLink_message:
-        params = emulator.params
-        spec = params.spec(name)
-        return self._mav.param_value_encode(
-            name.encode("ascii"), encode_param_value(params[name], spec.param_type),
-            spec.param_type, len(params), params.index_of(name))
-
-    # ----------------------------------------------------------------- outgoing
-    def _ned(self, emulator: Emulator) -> dict[str, np.ndarray] | None:
-        """The estimate in PX4 frames, converted once per step."""
-        estimate = emulator.estimate
-        if estimate is None:
-            return None
-        if self._ned_cache is None or self._ned_cache[0] != emulator.time_us:
-            self._ned_cache = (emulator.time_us, {
-                "position": enu_to_ned(estimate.position_enu),
-                "velocity": enu_to_ned(estimate.velocity_enu),
-                "quat": quat_enu_flu_to_ned_frd_one(estimate.quat_enu_flu),
-                "rates": flu_to_frd(estimate.rates_flu),
-            })
-        return self._ned_cache[1]
-
     def _forget_silent_clients(self, emulator: Emulator) -> None:
         now = time.monotonic()
         for system in [s for s, seen in self._clients.items() if now - seen > CLIENT_TIMEOUT_S]:
             del self._clients[system]
             emulator.commander.events.append(("client", f"system {system} lost (no heartbeat)"))
 
-    def _heartbeat(self, emulator: Emulator) -> mavlink2.MAVLink_message:
-        self._forget_silent_clients(emulator)
-        commander = emulator.commander
-        base_mode = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | \
-            mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-        if commander.mode.is_auto:
-            base_mode |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED
-        if commander.armed:
-            base_mode |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
-        if commander.failsafe:
-            status = mavlink2.MAV_STATE_CRITICAL
-        elif commander.armed:
-            status = mavlink2.MAV_STATE_ACTIVE
-        else:
-            status = mavlink2.MAV_STATE_STANDBY
-        return self._mav.heartbeat_encode(mavlink2.MAV_TYPE_QUADROTOR,
-                                          mavlink2.MAV_AUTOPILOT_PX4, base_mode,
-                                          commander.mode.custom_mode, status)
-
-    def _sys_status(self, emulator: Emulator) -> mavlink2.MAVLink_message:
-        estimate = emulator.estimate
-        health = _ALWAYS_HEALTHY
-        if estimate is not None and estimate.ready:
-            health |= (mavlink2.MAV_SYS_STATUS_SENSOR_VISION_POSITION
-                       | mavlink2.MAV_SYS_STATUS_AHRS | mavlink2.MAV_SYS_STATUS_PREARM_CHECK)
-        received = max(self.stats["received"] + self.stats["bad"], 1)
-        drop_rate = min(10000, round(10000 * self.stats["bad"] / received))
-        return self._mav.sys_status_encode(_SENSORS, _SENSORS, health, 0,
-                                           round(BATTERY_VOLTAGE_V * 1000), -1, 100, drop_rate,
-                                           self.stats["bad"] & 0xFFFF, 0, 0, 0, 0)
-
-    def _system_time(self, emulator: Emulator) -> mavlink2.MAVLink_message:
-        return self._mav.system_time_encode(round(time.time() * 1e6),
-                                            (emulator.time_us // 1000) & 0xFFFFFFFF)
-
-    def _odometry(self, emulator: Emulator) -> mavlink2.MAVLink_message | None:
-        ned = self._ned(emulator)
-        if ned is None:
-            return None
-        estimate = emulator.estimate
-        pose_cov = [0.0] * 21
-        velocity_cov = [math.nan] * 21
-        # ENU -> NED swaps the x and y variances; body-axis variances are sign-free
-        position_var = estimate.position_var[[1, 0, 2]]
-        for k, variance in zip((0, 6, 11, 15, 18, 20),
-                               (*position_var, *estimate.attitude_var), strict=True):
-            pose_cov[k] = float(variance)
-        for k, variance in zip((0, 6, 11), estimate.velocity_var[[1, 0, 2]], strict=True):
-            velocity_cov[k] = float(variance)
-        p, v, q, w = ned["position"], ned["velocity"], ned["quat"], ned["rates"]
-        return self._mav.odometry_encode(
-            round(estimate.time_s * 1e6), mavlink2.MAV_FRAME_LOCAL_NED,
-            mavlink2.MAV_FRAME_LOCAL_NED, p[0], p[1], p[2], list(q), v[0], v[1], v[2],
-            w[0], w[1], w[2], pose_cov, velocity_cov, estimate.reset_counter & 0xFF,
-            mavlink2.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100 if estimate.ready else 0)
-
-    def _attitude_quaternion(self, emulator: Emulator) -> mavlink2.MAVLink_message | None:
-        ned = self._ned(emulator)
-        if ned is None:
-            return None
-        q, w = ned["quat"], ned["rates"]
-        return self._mav.attitude_quaternion_encode(
-            _boot_ms(emulator.estimate.time_s), q[0], q[1], q[2], q[3], w[0], w[1], w[2],
-            [0.0, 0.0, 0.0, 0.0])
-
-    def _local_position(self, emulator: Emulator) -> mavlink2.MAVLink_message | None:
-        ned = self._ned(emulator)
-        if ned is None:
-            return None
-        p, v = ned["position"], ned["velocity"]
-        return self._mav.local_position_ned_encode(_boot_ms(emulator.estimate.time_s),
-                                                   p[0], p[1], p[2], v[0], v[1], v[2])
-
-    def _actuator_output_status(self, emulator: Emulator) -> mavlink2.MAVLink_message:
-        physics = emulator.physics
-        outputs = [0.0] * 32
-        outputs[0:4] = [float(u) for u in physics.applied_motors]
-        outputs[4] = physics.applied_tilt_rate
-        return self._mav.actuator_output_status_encode(physics.time_us - physics.dt_us,
-                                                       0x1F, outputs)
-
-    def _esc_status(self, emulator: Emulator) -> EscStatusMessage:
-        rpm = [round(r) for r in emulator.physics.esc_rpm().tolist()]
-        return EscStatusMessage(0, emulator.time_us, rpm, [BATTERY_VOLTAGE_V] * 4, [0.0] * 4)
-
-    def _tilt(self, emulator: Emulator) -> mavlink2.MAVLink_message:
-        encoder = emulator.encoder
-        return self._mav.debug_vect_encode(b"TILT", round(encoder.time_s * 1e6), encoder.angle,
-                                           encoder.rate, emulator.physics.applied_tilt_rate)
-
-    def _extended_sys_state(self, emulator: Emulator) -> mavlink2.MAVLink_message:
-        return self._mav.extended_sys_state_encode(
-            mavlink2.MAV_VTOL_STATE_UNDEFINED, emulator.commander.landed_state.value)
-
-    def _home_position(self, emulator: Emulator) -> mavlink2.MAVLink_message | None:
-        home_enu = emulator.commander.home_enu
-        if home_enu is None:
-            if emulator.estimate is None or not emulator.estimate.ready:
-                return None
-            home_enu = emulator.estimate.position_enu
-        home = enu_to_ned(home_enu)
-        lat, lon, alt = ned_to_geodetic(home, ORIGIN_LAT_DEG, ORIGIN_LON_DEG,
-                                        ORIGIN_ALTITUDE_AMSL)
-        return self._mav.home_position_encode(
-            round(lat * 1e7), round(lon * 1e7), round(alt * 1000), home[0], home[1], home[2],
-            [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, emulator.time_us)
-
-    def _autopilot_version(self, emulator: Emulator) -> mavlink2.MAVLink_message:
-        seed = emulator.config.scenario.seed
-        return self._mav.autopilot_version_encode(
-            _CAPABILITIES, FLIGHT_SW_VERSION, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0,
-            seed & 0xFFFFFFFFFFFFFFFF, [0] * 18)
-
-
-def _boot_ms(time_s: float) -> int:
-    return round(time_s * 1000) & 0xFFFFFFFF
+    def _param_value(self, emulator: Emulator, name: str) -> mavlink2.MAVLink_message:
+        params = emulator.params
+        spec = params.spec(name)
+        return self._mav.param_value_encode(
+            name.encode("ascii"), encode_param_value(params[name], spec.param_type),
+            spec.param_type, len(params), params.index_of(name))
 
 
 def _finite(value: float) -> float:
