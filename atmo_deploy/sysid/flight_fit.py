@@ -14,6 +14,7 @@ import numpy as np
 
 from atmo_deploy.errors import AtmoError
 from atmo_deploy.flightlog import TOPICS, FlightLog
+from atmo_deploy.frames import quat_to_matrix
 from atmo_deploy.sysid.dynamic_fit import (
     LagData,
     LagFit,
@@ -41,6 +42,7 @@ AIRBORNE_FRACTION = 0.5  # thrust balance above half the weight counts as airbor
 MIN_SEGMENT_S = 1.0
 MAX_CLOCK_OFFSET_S = 1.0
 MIN_DIRECTION_STEPS = 3  # rise and fall each need this many command changes
+ODOMETRY_DERIVATIVE_S = 0.05  # half-window of the velocity derivative (s)
 
 
 @dataclass
@@ -249,21 +251,57 @@ def _combine_motors(fits: list[MotorFit], result: FlightFit, rate: float) -> Lag
     return summary
 
 
+def _specific_force(log: FlightLog, has_imu: bool, has_odometry: bool, gravity: float
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str] | None:
+    """Times (s), body-z specific force (m/s^2, FRD), body-rate norm (rad/s) and the source.
+
+    From sensor_combined when logged; otherwise from vehicle_odometry: the NED velocity
+    differentiated over +/-ODOMETRY_DERIVATIVE_S, minus gravity (+z in NED), projected on the
+    body z axis given by the attitude (frames.quat_to_matrix, body -> world).
+    """
+    if has_imu:
+        times, _ = _times_s(log, TOPICS.sensor_combined)
+        accel = log.arrays(TOPICS.sensor_combined, "accelerometer_m_s2").astype(np.float64)
+        gyro = log.arrays(TOPICS.sensor_combined, "gyro_rad").astype(np.float64)
+        return times, accel[:, 2], np.linalg.norm(gyro, axis=1), "sensor_combined accelerometer"
+    if not has_odometry:
+        return None
+    stamp = log.arrays(TOPICS.vehicle_odometry, "timestamp_sample").astype(np.float64) * 1e-6
+    if not np.all(np.diff(stamp) > 0):
+        stamp = _times_s(log, TOPICS.vehicle_odometry)[0]
+    velocity = log.arrays(TOPICS.vehicle_odometry, "velocity").astype(np.float64)
+    attitude = log.arrays(TOPICS.vehicle_odometry, "q").astype(np.float64)
+    rates = log.arrays(TOPICS.vehicle_odometry, "angular_velocity").astype(np.float64)
+    h = ODOMETRY_DERIVATIVE_S
+    inside = (stamp >= stamp[0] + h) & (stamp <= stamp[-1] - h)
+    times = stamp[inside]
+    acceleration = np.column_stack([
+        (np.interp(times + h, stamp, velocity[:, k]) - np.interp(times - h, stamp, velocity[:, k]))
+        / (2 * h) for k in range(3)])
+    specific_force_ned = acceleration - np.array([0.0, 0.0, gravity])
+    body_z_in_world = quat_to_matrix(attitude[inside])[:, :, 2]
+    force_z = np.einsum("ij,ij->i", body_z_in_world, specific_force_ned)
+    return (times, force_z, np.linalg.norm(rates[inside], axis=1),
+            "vehicle_odometry velocity derivative and attitude (no sensor_combined)")
+
+
 def _fit_thrust_balance(log: FlightLog, command_topic: str | None, has_imu: bool,
                         lag: LagFit | None, result: FlightFit, settings: FlightSettings) -> None:
     name = result.name
     method = ("flight: thrust balance mass x specific force (body z, FRD) = c_T cos(tilt) "
               "sum(efficiency x lagged thrust fraction), steady segments, block bootstrap")
-    if command_topic is None or not has_imu:
-        missing = TOPICS.sensor_combined if command_topic else TOPICS.actuator_motors_in
+    force = _specific_force(log, has_imu, log.has(TOPICS.vehicle_odometry),
+                            settings.vehicle.simulation.gravity)
+    if command_topic is None or force is None:
+        missing = (f"{TOPICS.sensor_combined} or {TOPICS.vehicle_odometry}" if command_topic
+                   else TOPICS.actuator_motors_in)
         result.estimates.append(Estimate.null("c_T", "N", f"log has no {missing}", method,
                                               source=name))
         return
     vehicle = settings.vehicle
     command_time, control, _ = _commands(log, command_topic)
-    imu_time, _ = _times_s(log, TOPICS.sensor_combined)
-    accel = log.arrays(TOPICS.sensor_combined, "accelerometer_m_s2").astype(np.float64)
-    gyro = log.arrays(TOPICS.sensor_combined, "gyro_rad").astype(np.float64)
+    imu_time, force_z, rate_norm, source = force
+    method += f"; specific force from {source}"
     if lag is None:
         delay, rise, fall = 0.0, vehicle.rotors.time_constant, vehicle.rotors.time_constant
         result.warnings.append(f"{name}: thrust balance uses the vehicle's T_m "
@@ -278,10 +316,9 @@ def _fit_thrust_balance(log: FlightLog, command_topic: str | None, has_imu: bool
     lagged = sum(efficiency[m] * lagged_response(grid, fraction[:, m], rise, fall)
                  for m in range(fraction.shape[1]))
     regressor = np.cos(tilt) * lagged
-    measured = -accel[:, 2] * vehicle.total_mass
+    measured = -force_z * vehicle.total_mass
     weight = vehicle.total_mass * vehicle.simulation.gravity
-    steady = (measured > AIRBORNE_FRACTION * weight) & (np.linalg.norm(gyro, axis=1)
-                                                        < STEADY_RATE_RAD_S)
+    steady = (measured > AIRBORNE_FRACTION * weight) & (rate_norm < STEADY_RATE_RAD_S)
     steady &= imu_time > command_time[0] + delay + 5 * max(rise, fall)
     segments = _segments(imu_time, steady)
     used = np.zeros(len(imu_time), dtype=bool)

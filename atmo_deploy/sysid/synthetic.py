@@ -178,6 +178,8 @@ class FlightProfile:
     estimator_latency_s: float = 0.006
     tilt_rad: float = 0.0
     excitation: float = 0.08
+    velocity_noise: float = 0.01
+    imu: bool = True
     seed: int = 0
 
 
@@ -187,8 +189,10 @@ def simulate_flight(path: Path, vehicle: Vehicle, truth: MotorTruth,
 
     Each motor's command is the hover command plus random steps (``excitation``, held
     0.1-0.6 s). The accelerometer measures the specific force of the lagged thrust
-    (-sum(thrust) cos(tilt) / mass along body z, FRD). Odometry is stamped with an estimator
-    latency and received after a transport latency.
+    (-sum(thrust) cos(tilt) / mass along body z, FRD); the attitude stays level, so the
+    odometry's down velocity integrates gravity plus that specific force. Odometry is stamped
+    with an estimator latency and received after a transport latency. ``profile.imu`` False
+    leaves sensor_combined out (as in the runtime's logs).
     """
     if profile.duration_s <= 0:
         raise AtmoError("flight duration must be positive")
@@ -226,6 +230,9 @@ def simulate_flight(path: Path, vehicle: Vehicle, truth: MotorTruth,
     rpm = np.round(rpm + rng.normal(0, profile.rpm_noise, rpm.shape)).astype(int)
     odometry_times = _sample_times(profile.odometry_rate_hz, profile.duration_s, profile.jitter,
                                    rng) + 1.0
+    down_acceleration = gravity + accel_z  # NED down, level attitude
+    down_velocity = np.concatenate([[0.0], np.cumsum(
+        0.5 * (down_acceleration[1:] + down_acceleration[:-1]) * np.diff(imu_times))])
     messages: list[tuple[float, str, str, dict]] = []
     for t, row in zip(command_times, commands, strict=True):
         messages.append((t, TOPICS.actuator_motors_in, "px4_msgs/msg/ActuatorMotors",
@@ -237,7 +244,7 @@ def simulate_flight(path: Path, vehicle: Vehicle, truth: MotorTruth,
         messages.append((t, TOPICS.esc_status, "px4_msgs/msg/EscStatus",
                          {"timestamp": _us(t), "esc_count": 4, "esc_connectiontype": 5,
                           "esc_online_flags": 15, "esc_armed_flags": 15, "esc": esc}))
-    for t, a_z in zip(imu_times, accel_z, strict=True):
+    for t, a_z in zip(imu_times if profile.imu else [], accel_z, strict=False):
         noise = rng.normal(0, profile.accel_noise, 3)
         messages.append((t, TOPICS.sensor_combined, "px4_msgs/msg/SensorCombined",
                          {"timestamp": _us(t), "gyro_rad": list(rng.normal(0, 0.01, 3)),
@@ -245,11 +252,13 @@ def simulate_flight(path: Path, vehicle: Vehicle, truth: MotorTruth,
                           "accelerometer_m_s2": [noise[0], noise[1], a_z + noise[2]]}))
     for t in odometry_times:
         sample = t - profile.estimator_latency_s
+        velocity = rng.normal(0, profile.velocity_noise, 3)
+        velocity[2] += float(np.interp(sample, imu_times, down_velocity))
         messages.append((t + profile.transport_latency_s * (1 + rng.uniform(-0.5, 0.5)),
                          TOPICS.vehicle_odometry, "px4_msgs/msg/VehicleOdometry",
                          {"timestamp": _us(t), "timestamp_sample": _us(sample),
                           "pose_frame": 1, "velocity_frame": 1, "position": [0.0, 0.0, -1.5],
-                          "q": [1.0, 0.0, 0.0, 0.0], "velocity": list(rng.normal(0, 0.02, 3)),
+                          "q": [1.0, 0.0, 0.0, 0.0], "velocity": list(velocity),
                           "angular_velocity": list(rng.normal(0, 0.01, 3))}))
         messages.append((t, TOPICS.tilt_angle, "atmo_msgs/msg/TiltAngle",
                          {"timestamp": _us(t), "timestamp_sample": _us(t),

@@ -186,3 +186,16 @@ def test_log_without_needed_topics_is_an_error(tmp_path: Path) -> None:
         fit_flight(read_flight_log(path), path.name,
                    FlightSettings(load_vehicle(None), 0.0, 0))
     assert "/atmo/events" in str(info.value) and "\n" not in str(info.value)
+
+
+def test_flight_c_t_from_odometry_when_no_imu_is_logged(tmp_path: Path) -> None:
+    """The runtime's logs carry odometry but no sensor_combined: differentiate the velocity."""
+    vehicle = load_vehicle(None)
+    truth = MotorTruth.from_vehicle(vehicle)
+    path = tmp_path / "runtime_like.mcap"
+    simulate_flight(path, vehicle, truth, FlightProfile(duration_s=20, seed=6, imu=False))
+    assert not read_flight_log(path).has(TOPICS.sensor_combined)
+    c_t = _flight_fit(path)["c_T"]
+    assert c_t.value == pytest.approx(truth.thrust_coefficient_n, rel=0.02)
+    assert "odometry" in c_t.method
+    assert c_t.ci95[0] <= c_t.value <= c_t.ci95[1]
