@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 OUT = REPO / "runs" / "demo"
 STAND_CSV = REPO / "logs" / "thrust_stand.csv"
 POLICY_DIR = REPO / "policies" / "atmo"
-SPEED = 2.0  # vehicle seconds per wall second: a 20 s flight takes about 10 s
+SPEED = 1.0  # real time: the 100 ms stale-estimate limit is then 100 ms of wall time
 
 
 def _say(text: str) -> None:
