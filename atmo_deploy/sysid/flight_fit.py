@@ -9,11 +9,12 @@ the lagged thrust, so ``(rpm / max_rpm)^2`` is the lagged thrust fraction.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Protocol
 
 import numpy as np
 
 from atmo_deploy.errors import AtmoError
-from atmo_deploy.flightlog import TOPICS, FlightLog
+from atmo_deploy.flightlog import TOPICS
 from atmo_deploy.frames import quat_to_matrix
 from atmo_deploy.sysid.dynamic_fit import (
     LagData,
@@ -43,6 +44,21 @@ MIN_SEGMENT_S = 1.0
 MAX_CLOCK_OFFSET_S = 1.0
 MIN_DIRECTION_STEPS = 3  # rise and fall each need this many command changes
 ODOMETRY_DERIVATIVE_S = 0.05  # half-window of the velocity derivative (s)
+
+
+class ReadableLog(Protocol):
+    """What the fits read: a rosbag2 MCAP (:class:`atmo_deploy.flightlog.FlightLog`) or a PX4
+    ULog (:class:`atmo_deploy.sysid.ulog_input.ULogFlightLog`)."""
+
+    @property
+    def topics(self) -> list[str]: ...
+
+    @property
+    def warnings(self) -> list[str]: ...
+
+    def has(self, topic_regex: str) -> bool: ...
+
+    def arrays(self, topic_regex: str, field_path: str) -> np.ndarray: ...
 
 
 @dataclass
@@ -76,7 +92,7 @@ class FlightSettings:
     seed: int
 
 
-def _times_s(log: FlightLog, topic: str) -> tuple[np.ndarray, str]:
+def _times_s(log: ReadableLog, topic: str) -> tuple[np.ndarray, str]:
     """Message times (s): the PX4 ``timestamp`` field when set and increasing, else log_time."""
     stamps = log.arrays(topic, "timestamp").astype(np.float64) * 1e-6
     if stamps.size and np.all(stamps > 0) and np.all(np.diff(stamps) >= 0):
@@ -84,7 +100,7 @@ def _times_s(log: FlightLog, topic: str) -> tuple[np.ndarray, str]:
     return log.arrays(topic, "log_time").astype(np.float64) * 1e-9, "log_time"
 
 
-def fit_flight(log: FlightLog, name: str, settings: FlightSettings) -> FlightFit:
+def fit_flight(log: ReadableLog, name: str, settings: FlightSettings) -> FlightFit:
     """All flight-log fits; nulls with reasons where the log cannot identify a parameter.
 
     Raises:
@@ -112,7 +128,7 @@ def fit_flight(log: FlightLog, name: str, settings: FlightSettings) -> FlightFit
     return result
 
 
-def _commands(log: FlightLog, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
+def _commands(log: ReadableLog, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
     """Command times (s) and controls of the vehicle's motors (n x 4, NaN = disarmed -> 0).
 
     Columns are PX4 motor slots 1..NUM_ROTORS; slots that are never set (all NaN or all 0)
@@ -129,7 +145,7 @@ def _null_lag(reason: str, name: str) -> list[Estimate]:
             for p in ("T_m", "T_m_rise", "T_m_fall", "latency")]
 
 
-def _fit_motor_lags(log: FlightLog, command_topic: str | None, has_esc: bool,
+def _fit_motor_lags(log: ReadableLog, command_topic: str | None, has_esc: bool,
                     result: FlightFit, settings: FlightSettings) -> LagFit | None:
     name = result.name
     if command_topic is None or not has_esc:
@@ -251,7 +267,7 @@ def _combine_motors(fits: list[MotorFit], result: FlightFit, rate: float) -> Lag
     return summary
 
 
-def _specific_force(log: FlightLog, has_imu: bool, has_odometry: bool, gravity: float
+def _specific_force(log: ReadableLog, has_imu: bool, has_odometry: bool, gravity: float
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str] | None:
     """Times (s), body-z specific force (m/s^2, FRD), body-rate norm (rad/s) and the source.
 
@@ -285,7 +301,7 @@ def _specific_force(log: FlightLog, has_imu: bool, has_odometry: bool, gravity: 
             "vehicle_odometry velocity derivative and attitude (no sensor_combined)")
 
 
-def _fit_thrust_balance(log: FlightLog, command_topic: str | None, has_imu: bool,
+def _fit_thrust_balance(log: ReadableLog, command_topic: str | None, has_imu: bool,
                         lag: LagFit | None, result: FlightFit, settings: FlightSettings) -> None:
     name = result.name
     method = ("flight: thrust balance mass x specific force (body z, FRD) = c_T cos(tilt) "
@@ -347,7 +363,7 @@ def _fit_thrust_balance(log: FlightLog, command_topic: str | None, has_imu: bool
         source=name))
 
 
-def _tilt_at(log: FlightLog, times: np.ndarray, result: FlightFit) -> np.ndarray:
+def _tilt_at(log: ReadableLog, times: np.ndarray, result: FlightFit) -> np.ndarray:
     if not log.has(TOPICS.tilt_angle):
         result.warnings.append(f"{result.name}: no {TOPICS.tilt_angle}; thrust balance assumes "
                                f"tilt 0 rad")
@@ -365,7 +381,7 @@ def _segments(times: np.ndarray, mask: np.ndarray) -> list[tuple[int, int]]:
     return [(int(a), int(b)) for a, b in pairs if times[b - 1] - times[a] >= MIN_SEGMENT_S]
 
 
-def _observation_latency(log: FlightLog, has_odometry: bool, name: str) -> Estimate:
+def _observation_latency(log: ReadableLog, has_odometry: bool, name: str) -> Estimate:
     method = ("flight: odometry receive time (MCAP log_time) minus timestamp_sample, median, "
               "block bootstrap")
     if not has_odometry:

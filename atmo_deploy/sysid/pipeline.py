@@ -29,10 +29,10 @@ from atmo_deploy.sysid.report import (
 )
 from atmo_deploy.sysid.stand_csv import read_stand_csv
 from atmo_deploy.sysid.stand_fit import StandFit, StandSettings, fit_stand
+from atmo_deploy.sysid.ulog_input import ULOG_MAGIC, read_ulog
 from atmo_deploy.vehicle import Vehicle
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
-ULOG_MAGIC = b"ULog\x01\x12\x35"
 
 
 @dataclass
@@ -59,7 +59,8 @@ class FitResult:
 
 
 def input_kind(path: Path) -> str:
-    """``"flight"`` (MCAP file or rosbag2 folder) or ``"stand"`` (text), from the content."""
+    """``"flight"`` (MCAP file or rosbag2 folder), ``"ulog"`` (PX4 ULog) or ``"stand"``
+    (text), from the content."""
     if path.is_dir():
         return "flight"
     if not path.exists():
@@ -69,8 +70,7 @@ def input_kind(path: Path) -> str:
     if head.startswith(MCAP_MAGIC):
         return "flight"
     if head.startswith(ULOG_MAGIC):
-        raise AtmoError(f"{path}: PX4 ULog is not supported; record a rosbag2 MCAP or export "
-                        f"the stand data as CSV")
+        return "ulog"
     return "stand"
 
 
@@ -100,13 +100,14 @@ def run_fit(files: list[Path], options: FitOptions) -> FitResult:
         inputs.append({"path": str(path), "kind": "thrust-stand CSV", **fit.summary})
     thr_mdl_fac = _stand_thr_mdl_fac(stand_fits, vehicle)
     for path, kind in kinds:
-        if kind != "flight":
+        if kind == "stand":
             continue
-        fit = fit_flight(read_flight_log(path), path.name,
-                         FlightSettings(vehicle, thr_mdl_fac, options.seed))
+        log = read_flight_log(path) if kind == "flight" else read_ulog(path)
+        fit = fit_flight(log, path.name, FlightSettings(vehicle, thr_mdl_fac, options.seed))
         flight_fits.append(fit)
         warnings.extend(fit.warnings)
-        inputs.append({"path": str(path), "kind": "flight log (rosbag2 MCAP)", **fit.summary})
+        label = "flight log (rosbag2 MCAP)" if kind == "flight" else "flight log (PX4 ULog)"
+        inputs.append({"path": str(path), "kind": label, **fit.summary})
     estimates: list[Estimate] = [e for f in stand_fits for e in f.estimates]
     estimates += [e for f in flight_fits for e in f.estimates]
     combined = combine(estimates)
