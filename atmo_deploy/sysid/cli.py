@@ -1,7 +1,7 @@
 """`atmo-sysid`: identify c_T, c_M, T_m and latency; write training ranges.
 
 Subcommands:
-    fit FILE...              stand CSVs and/or flight MCAPs -> sysid.json, vehicle.yaml,
+    fit FILE...              stand CSVs and/or flight logs (MCAP, ULog) -> sysid.json, vehicle.yaml,
                              randomization.yaml, plots (in -o DIR, default ./sysid-out)
     simulate-stand OUT.csv   synthetic stand log from known parameters
     simulate-flight OUT.mcap synthetic hover flight log from known parameters
@@ -34,7 +34,8 @@ def _parser() -> argparse.ArgumentParser:
                     "thrust-stand CSVs and flight MCAP logs, and write training ranges.")
     commands = parser.add_subparsers(dest="command", required=True)
     fit = commands.add_parser("fit", help="fit stand CSVs and/or flight logs")
-    fit.add_argument("files", nargs="+", type=Path, help="stand CSV, .mcap or rosbag2 folder")
+    fit.add_argument("files", nargs="+", type=Path,
+                     help="stand CSV, .mcap, rosbag2 folder or PX4 .ulg")
     fit.add_argument("-o", "--output", type=Path, default=Path("sysid-out"),
                      help="output folder (default ./sysid-out)")
     fit.add_argument("--vehicle", type=Path, help="base vehicle.yaml (default: ATMO)")
