@@ -187,6 +187,14 @@ class StatusText:
 
 
 @dataclass(frozen=True)
+class RcChannels:
+    """RC_CHANNELS: the pilot's transmitter, ``pwm_us[i]`` = channel i + 1 (µs, 0 = unused)."""
+
+    pwm_us: tuple[int, ...]
+    received_s: float
+
+
+@dataclass(frozen=True)
 class VehicleTime:
     """A bare vehicle-time stamp (µs) from a message that carries nothing else we use."""
 
@@ -195,7 +203,8 @@ class VehicleTime:
 
 
 LinkEvent = Union[Odometry, TiltFeedback, Heartbeat, Landed, SysStatus,  # noqa: UP007
-                  CommandAck, AppliedMotors, EscRpm, ParamValue, StatusText, VehicleTime]
+                  CommandAck, AppliedMotors, EscRpm, ParamValue, StatusText, RcChannels,
+                  VehicleTime]
 
 
 class VehicleLink(ABC):
@@ -392,6 +401,11 @@ class MavlinkLink(VehicleLink):
                 return None
             return TiltFeedback(time_us=int(msg.time_usec), angle_rad=float(msg.x),
                                 received_s=received_s)
+        if kind == "RC_CHANNELS":
+            count = int(msg.chancount)
+            return RcChannels(pwm_us=tuple(int(getattr(msg, f"chan{i + 1}_raw"))
+                                           for i in range(min(count, 18))),
+                              received_s=received_s)
         if kind == "SYSTEM_TIME":
             return VehicleTime(time_us=int(msg.time_boot_ms) * 1000, received_s=received_s)
         if kind == "PARAM_VALUE":

@@ -32,6 +32,9 @@ class SafetyLimits:
         min_odometry_rate_hz: lowest ODOMETRY rate accepted before arming (Hz, vehicle time).
         max_ground_speed_m_s: largest speed accepted on the ground before arming (m/s).
         max_ground_height_m: largest |height| accepted on the ground before arming (m).
+        rc_handover_channel: the pilot's hand-over (offboard) switch, 1-based RC channel
+            (ATMO: channel 9, index 8 in atmo-robot.md section 9).
+        rc_switch_on_us: PWM at or above which the switch is on (ATMO: 1934 on, 1094 off).
     """
 
     stale_estimate_s: float = 0.100
@@ -40,6 +43,8 @@ class SafetyLimits:
     max_speed_m_s: float = 2.0
     max_height_m: float = 3.0
     min_odometry_rate_hz: float = 45.0
+    rc_handover_channel: int = 9
+    rc_switch_on_us: int = 1700
     max_ground_speed_m_s: float = 0.3
     max_ground_height_m: float = 0.5
 
@@ -110,6 +115,19 @@ def check_heartbeat(telemetry: Telemetry, limits: SafetyLimits, wall_s: float) -
     last = telemetry.status.heartbeat_s
     if last is not None and wall_s - last > limits.heartbeat_timeout_s:
         return f"vehicle heartbeat lost for {wall_s - last:.1f} s"
+    return None
+
+
+def check_rc_handover(telemetry: Telemetry, limits: SafetyLimits) -> str | None:
+    """The pilot's hand-over switch is off. No RC_CHANNELS at all (the emulator, a vehicle
+    without RC telemetry) leaves the decision to the flight controller."""
+    rc = telemetry.rc
+    index = limits.rc_handover_channel - 1
+    if rc is None or index >= len(rc.pwm_us) or rc.pwm_us[index] == 0:
+        return None
+    if rc.pwm_us[index] < limits.rc_switch_on_us:
+        return (f"RC hand-over switch (channel {limits.rc_handover_channel}) is off "
+                f"({rc.pwm_us[index]} us)")
     return None
 
 

@@ -43,6 +43,7 @@ from atmo_deploy.runtime.safety import (
     SignalMonitor,
     check_envelope,
     check_heartbeat,
+    check_rc_handover,
     check_stale,
     check_telemetry,
     odometry_silence_s,
@@ -278,6 +279,9 @@ class FlightSequence:
         self._wait(lambda: self.telemetry.clock.now() - start >= cfg.stream_before_offboard_s,
                    cfg.stream_before_offboard_s + 5.0, "telemetry stopped while streaming",
                    failsafe=True)
+        cause = check_rc_handover(self.telemetry, cfg.limits)
+        if cause is not None:
+            raise FailsafeError(f"no hand-over: {cause}")
         self._command(lambda: self.link.set_mode(FlightMode.OFFBOARD), MAV.MAV_CMD_DO_SET_MODE,
                       "switch to offboard")
         self._offboard_start_s = self.telemetry.clock.now()
@@ -302,7 +306,8 @@ class FlightSequence:
         if state is None:
             return
         if not self.config.dry_run:
-            cause = check_envelope(state, self.config.limits) or self._check_mode()
+            cause = (check_envelope(state, self.config.limits) or self._check_mode()
+                     or check_rc_handover(self.telemetry, self.config.limits))
             if cause is not None:
                 raise FailsafeError(cause)
         try:

@@ -25,6 +25,7 @@ from atmo_deploy.runtime.link import (
     LandedState,
     LinkEvent,
     Odometry,
+    RcChannels,
     SysStatus,
     TiltFeedback,
     VehicleTime,
@@ -139,6 +140,7 @@ class Telemetry:
         self.tilt: TiltFeedback | None = None
         self.applied: AppliedMotors | None = None
         self.esc: EscRpm | None = None
+        self.rc: RcChannels | None = None
         self._odometry_times: deque[float] = deque(maxlen=200)
 
     def update(self, event: LinkEvent) -> None:
@@ -155,6 +157,8 @@ class Telemetry:
             self.status.armed = event.armed
             self.status.mode = event.mode
             self.status.heartbeat_s = event.received_s
+        elif isinstance(event, RcChannels):
+            self.rc = event
         elif isinstance(event, SysStatus):
             self.status.prearm_ok = event.prearm_ok
         elif isinstance(event, Landed):

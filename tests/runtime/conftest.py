@@ -20,11 +20,14 @@ def fake_px4() -> Iterator[Callable[..., int]]:
     processes: list[subprocess.Popen[bytes]] = []
 
     def start(speed: float = 3.0, heartbeat_until: float | None = None,
-              odometry_hz: float = 100.0, offboard_drift: float = 0.0) -> int:
+              odometry_hz: float = 100.0, offboard_drift: float = 0.0,
+              rc_handover_off_at: float | None = None) -> int:
         port = free_udp_port()
         args = [sys.executable, str(HERE / "runtime_fake_px4.py"), str(port), "--speed",
                 str(speed), "--odometry-hz", str(odometry_hz), "--offboard-drift",
                 str(offboard_drift)]
+        if rc_handover_off_at is not None:
+            args += ["--rc-handover-off-at", str(rc_handover_off_at)]
         if heartbeat_until is not None:
             args += ["--heartbeat-until", str(heartbeat_until)]
         processes.append(subprocess.Popen(args))

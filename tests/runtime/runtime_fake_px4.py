@@ -5,10 +5,11 @@ HEARTBEAT, SYS_STATUS, ODOMETRY at 100 Hz, the tilt DEBUG_VECT, EXTENDED_SYS_STA
 PARAM_VALUE echoes. Its "physics" is kinematic: take-off climbs at 1 m/s, Hold and Offboard
 keep the position, Land descends at 0.5 m/s. It can stop sending HEARTBEAT after a vehicle
 time, which the MuJoCo emulator cannot do, to test the heartbeat-loss monitor, and drift north
-at a set speed in Offboard (a runaway the runtime's envelope monitor must catch).
+at a set speed in Offboard (a runaway the runtime's envelope monitor must catch). It sends
+RC_CHANNELS with the pilot's hand-over switch (channel 9) on, and can flip it off at a time.
 
     python runtime_fake_px4.py PORT [--speed N] [--heartbeat-until T] [--odometry-hz F]
-        [--offboard-drift M_S]
+        [--offboard-drift M_S] [--rc-handover-off-at T]
 """
 
 from __future__ import annotations
@@ -30,12 +31,13 @@ class FakePx4:
     """The scripted vehicle; :meth:`step` does one pass of sending and receiving."""
 
     def __init__(self, port: int, speed: float, heartbeat_until: float,
-                 odometry_hz: float, offboard_drift: float) -> None:
+                 odometry_hz: float, offboard_drift: float, rc_off_at: float) -> None:
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                                source_component=1)
         self.speed, self.heartbeat_until, self.odometry_hz = speed, heartbeat_until, odometry_hz
         self.z_up, self.armed, self.mode, self.takeoff_alt = 0.0, False, HOLD, 1.25
         self.north, self.v_north, self.drift = 0.0, 0.0, offboard_drift
+        self.rc_off_at, self.next_rc = rc_off_at, 0.0
         self.start = time.perf_counter()
         self.last = 0.0
         self.next_odometry = self.next_slow = 0.0
@@ -70,6 +72,10 @@ class FakePx4:
                               [math.nan] * 21, [math.nan] * 21, 0,
                               MAV.MAV_ESTIMATOR_TYPE_AUTOPILOT, 100)
             mav.debug_vect_send(b"TILT", t_us, 0.0, 0.0, 0.0)
+        if now >= self.next_rc:
+            self.next_rc += 0.1
+            switch = 1094 if now >= self.rc_off_at else 1934
+            mav.rc_channels_send(int(now * 1e3), 9, *([1514] * 8), switch, *([0] * 9), 255)
         if now >= self.next_slow:
             self.next_slow += 1.0
             if now < self.heartbeat_until:
@@ -105,9 +111,10 @@ def main() -> None:
     parser.add_argument("--heartbeat-until", type=float, default=math.inf)
     parser.add_argument("--odometry-hz", type=float, default=100.0)
     parser.add_argument("--offboard-drift", type=float, default=0.0)
+    parser.add_argument("--rc-handover-off-at", type=float, default=math.inf)
     args = parser.parse_args()
     vehicle = FakePx4(args.port, args.speed, args.heartbeat_until, args.odometry_hz,
-                      args.offboard_drift)
+                      args.offboard_drift, args.rc_handover_off_at)
     while True:
         with contextlib.suppress(OSError):  # nobody listens yet (ICMP port unreachable)
             vehicle.step()

@@ -126,6 +126,14 @@ def test_leaving_the_envelope_fails_safe(fake_px4, tmp_path):
     _assert_failsafe_stopped_stream(log, "envelope")
 
 
+def test_pilot_hand_over_switch_off_in_offboard_fails_safe(fake_px4, tmp_path):
+    port = fake_px4(speed=FAKE_SPEED, rc_handover_off_at=6.5)  # offboard from about 4.5 s
+    report, log = _fly(port, LandingPD(VEHICLE), tmp_path)
+    assert report.failsafe == "RC hand-over switch (channel 9) is off (1094 us)"
+    assert report.offboard_s > 1.0 and report.landed_by == "failsafe"
+    _assert_failsafe_stopped_stream(log, "RC hand-over switch")
+
+
 def test_a_goal_outside_the_envelope_is_refused_before_arming(fake_px4, tmp_path):
     port = fake_px4(speed=FAKE_SPEED)
     with pytest.raises(AtmoError, match=r"refusing to arm: the goal is 1.60 m from the vehicle"):
