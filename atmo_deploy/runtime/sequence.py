@@ -330,12 +330,16 @@ class FlightSequence:
     def _track_touchdown(self, state: VehicleState) -> None:
         clearance = self._contact.clearance(state)
         distance = float(np.linalg.norm(state.position_enu[:2] - state.goal_enu[:2]))
-        landed = self.telemetry.status.landed is LandedState.ON_GROUND
-        self._tracker.update(state.time_s, np.array([clearance.wheel_contact]),
-                             np.array([clearance.base_contact or landed]),
+        wheel, base = clearance.wheel_contact, clearance.base_contact
+        if not (wheel or base) and self.telemetry.status.landed is LandedState.ON_GROUND:
+            # the vehicle's land detector knows better than a biased estimate: the lower of
+            # wheels and base is what rests on the ground
+            wheel = clearance.wheel_m <= clearance.base_m
+            base = not wheel
+        self._tracker.update(state.time_s, np.array([wheel]), np.array([base]),
                              np.array([state.tilt_rad]), np.array([state.velocity_enu[2]]),
                              np.array([distance]))
-        if clearance.wheel_contact or clearance.base_contact or landed:
+        if wheel or base:
             raise _TouchdownError
 
     # ---------------------------------------------------------------------- endings
