@@ -80,6 +80,8 @@ def _cmd_fly(args: argparse.Namespace) -> int:
         raise AtmoError("--sim and --connect exclude each other")
     if args.speed <= 0:
         raise AtmoError(f"--speed must be positive, got {args.speed}")
+    if args.scenario and not Path(args.scenario).is_file():
+        raise AtmoError(f"--scenario {args.scenario}: no such file")
     vehicle = load_vehicle(args.vehicle)
     config = _config(args)
     controller = make_controller(args.controller, args.policy, vehicle)
