@@ -114,7 +114,8 @@ def _fly(url: str, controller: Controller, vehicle: Vehicle, config: FlyConfig, 
     recorder = FlightRecorder(log_path)
     try:
         sequence = FlightSequence(link, controller, vehicle, config, recorder,
-                                  say=lambda line: print(line, flush=True))
+                                  say=lambda line: print(line, flush=True),
+                                  vehicle_alive=emulator.check_alive if emulator else None)
         try:
             return sequence.run()
         except AtmoError:

@@ -116,17 +116,21 @@ class FlightSequence:
         config: what to fly.
         recorder: the flight log, or None.
         say: where progress lines go.
+        vehicle_alive: called while waiting for the first HEARTBEAT; raises AtmoError when the
+            vehicle cannot come (``--sim``: the emulator process exited).
     """
 
     def __init__(self, link: VehicleLink, controller: Controller, vehicle: Vehicle,
                  config: FlyConfig, recorder: FlightRecorder | None = None,
-                 say: Callable[[str], None] = print) -> None:
+                 say: Callable[[str], None] = print,
+                 vehicle_alive: Callable[[], None] | None = None) -> None:
         self.link = link
         self.controller = controller
         self.vehicle = vehicle
         self.config = config
         self.recorder = recorder
         self.say = say
+        self._vehicle_alive = vehicle_alive
         goal = np.array([config.goal_xy_enu[0], config.goal_xy_enu[1], 0.0])
         self.telemetry = Telemetry(goal)
         self.report = FlightReport(controller=controller.name, dry_run=config.dry_run,
@@ -533,6 +537,8 @@ class FlightSequence:
         while not condition():
             self._pump(0.01)
             self._check_safety()
+            if self._vehicle_alive is not None:
+                self._vehicle_alive()
             if time.perf_counter() > deadline:
                 raise AtmoError(reason)
 

@@ -101,8 +101,11 @@ class EmulatorProcess:
     def check_alive(self) -> None:
         """Raise AtmoError if the emulator has exited."""
         if self._process is not None and self._process.poll() is not None:
-            raise AtmoError(f"the emulator exited with code {self._process.returncode}"
-                            + (f"; see {self.output}" if self.output else ""))
+            said = ""
+            if self.output is not None and self.output.is_file():
+                lines = self.output.read_text(errors="replace").strip().splitlines()
+                said = f": {lines[-1]}" if lines else ""
+            raise AtmoError(f"the emulator exited with code {self._process.returncode}{said}")
 
     def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
                  traceback: TracebackType | None) -> None:
