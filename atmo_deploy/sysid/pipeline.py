@@ -111,6 +111,9 @@ def run_fit(files: list[Path], options: FitOptions) -> FitResult:
     estimates: list[Estimate] = [e for f in stand_fits for e in f.estimates]
     estimates += [e for f in flight_fits for e in f.estimates]
     combined = combine(estimates)
+    if all(e.value is None for e in combined.parameters.values()):
+        reasons = "; ".join(f"{n}: {e.reason}" for n, e in list(combined.parameters.items())[:3])
+        raise AtmoError(f"nothing could be identified from the inputs ({reasons})")
     identified, vehicle_notes = identified_vehicle(vehicle, combined)
     source = "atmo-sysid fit " + " ".join(p.name for p in files)
     randomization = randomization_from(identified, combined, source)

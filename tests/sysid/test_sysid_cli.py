@@ -105,6 +105,8 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
                               "1,1500,x1\n".encode()), "non-numeric value 'x1'"),
         "constant": (write("const.csv", ("Time (s),ESC signal (µs),Thrust (N)\n" + "".join(
             f"{k / 100},1500,5\n" for k in range(30))).encode()), "in all 30 rows"),
+        "too few rows": (write("two.csv", "Time (s),ESC signal (µs),Thrust (N)\n0,1000,0\n"
+                               "1,1500,5\n".encode()), "nothing could be identified"),
         "truncated": (write("cut.mcap", good.read_bytes()[:40]), "truncated"),
         "corrupt": (write("garbage.mcap", b"\x89MCAP0\r\n" + bytes(range(256)) * 4),
                     "corrupt"),
@@ -113,11 +115,12 @@ def _bad_inputs(tmp_path: Path) -> dict[str, tuple[Path, str]]:
 
 
 @pytest.mark.parametrize("case", ["empty", "delimiter", "columns", "non-numeric", "constant",
-                                  "truncated", "corrupt", "no topics"])
+                                  "too few rows", "truncated", "corrupt", "no topics"])
 def test_bad_input_exit_2_one_line_nothing_written(tmp_path: Path, case: str) -> None:
     path, message = _bad_inputs(tmp_path)[case]
     out = tmp_path / "out"
-    result = _run("fit", SAMPLE, path, "-o", out)
+    inputs = [path] if case == "too few rows" else [SAMPLE, path]
+    result = _run("fit", *inputs, "-o", out)
     assert result.returncode == 2
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("atmo-sysid: error: "), result.stderr
