@@ -106,7 +106,7 @@ def fit_flight(log: ReadableLog, name: str, settings: FlightSettings) -> FlightF
     Raises:
         AtmoError: the log has none of the topics any fit needs.
     """
-    command_topic = next((t for t in (TOPICS.actuator_motors_out, TOPICS.actuator_motors_in)
+    command_topic = next((t for t in (TOPICS.actuator_motors_in, TOPICS.actuator_motors_out)
                           if log.has(t)), None)
     has_esc, has_imu = log.has(TOPICS.esc_status), log.has(TOPICS.sensor_combined)
     has_odometry = log.has(TOPICS.vehicle_odometry)
