@@ -43,7 +43,9 @@ LAND_DETECT_SPEED = 0.15
 LAND_DETECT_THRUST = 0.6
 LAND_DETECT_TIME_S = 0.5
 TAKEOFF_DONE_M = 0.05
-TAKEOFF_LEAD_M = 0.2
+TAKEOFF_LEAD_M = 0.15
+#: Fraction of the hover command above which a spooling-up vehicle counts as light on the ground.
+LIGHT_ON_GROUND = 0.9
 #: Acceleration limit (m/s^2) of the take-off setpoint (trapezoidal velocity profile).
 SETPOINT_ACCELERATION = 1.0
 
@@ -80,6 +82,7 @@ class Commander:
         self.events: list[tuple[str, str]] = []
         self._setpoint: PositionSetpoint | None = None
         self._takeoff_height = 0.0
+        self._lifting = False
         self._stream_start = -math.inf
         self._stream_last = -math.inf
         self.offboard_controls = np.zeros(5)
@@ -205,19 +208,32 @@ class Commander:
         if self.landed and self.mode is not FlightMode.TAKEOFF:
             self.controller.reset_integrators()
             return np.full(4, IDLE_COMMAND)
-        return self.controller.compute(estimate, self._setpoint, dt, integrate=not self.landed,
-                                       max_speed_xy=self.params["MPC_XY_VEL_MAX"])
+        # spooling up for take-off: the attitude integrator runs once the vehicle is light on
+        # the ground (so an unbalanced airframe does not tip, and nothing winds up against the
+        # ground before)
+        spooling_up = self.landed and self.mode is FlightMode.TAKEOFF
+        light = float(np.mean(self._last_commands)) >= LIGHT_ON_GROUND * \
+            self.controller.hover_command
+        return self.controller.compute(
+            estimate, self._setpoint, dt, integrate_position=not self.landed,
+            integrate_attitude=not self.landed or (spooling_up and light),
+            max_speed_xy=self.params["MPC_XY_VEL_MAX"])
 
     def _advance_takeoff(self, dt: float, estimate: Estimate) -> None:
         target = self._home_height() + self._takeoff_height
         sp = self._setpoint
         z = float(sp.position_enu[2])
         previous = float(sp.velocity_enu[2])
+        if self._lifting and not self.landed:  # just lifted off: the ramp starts from here
+            z = float(estimate.position_enu[2])
+            previous = min(max(float(estimate.velocity_enu[2]), 0.0),
+                           self.params["MPC_TKO_SPEED"])
+        self._lifting = self.landed
         speed = min(self.params["MPC_TKO_SPEED"], previous + SETPOINT_ACCELERATION * dt,
                     math.sqrt(2.0 * SETPOINT_ACCELERATION * max(target - z, 0.0)))
         z = min(target, z + speed * dt)
-        if self.landed:  # spooling up: keep the setpoint just above the vehicle
-            z = min(z, float(estimate.position_enu[2]) + TAKEOFF_LEAD_M)
+        if self.landed:  # spooling up: a setpoint just above the vehicle lifts it off
+            z = min(target, float(estimate.position_enu[2]) + TAKEOFF_LEAD_M)
             speed = 0.0
         self._setpoint = PositionSetpoint(np.array([*sp.position_enu[0:2], z]),
                                           np.array([0.0, 0.0, speed]), sp.yaw_rad,

@@ -45,7 +45,7 @@ class ControllerGains:
     """1/s^3, on the height error."""
     attitude_pole: float = 9.0
     yaw_pole: float = 4.0
-    attitude_integral: float = 6.0
+    attitude_integral: float = 3.0
     """1/s, on the rate error (relative to the rate gain)."""
     max_tilt_rad: float = math.radians(20.0)
     max_acceleration_z: float = 4.0
@@ -139,10 +139,12 @@ class PositionController:
         self._motor_estimate += (np.asarray(commands) - self._motor_estimate) * alpha
 
     def compute(self, estimate: Estimate, setpoint: PositionSetpoint, dt: float,
-                integrate: bool, max_speed_xy: float) -> np.ndarray:
+                integrate_position: bool, integrate_attitude: bool,
+                max_speed_xy: float) -> np.ndarray:
         """Motor commands in [0, 1] (PX4 order) for the next ``dt`` seconds.
 
-        ``integrate`` enables the integrators (off while landed, as PX4 does);
+        ``integrate_position`` and ``integrate_attitude`` enable the velocity/height and the
+        rate integrators (off while landed, as PX4 does);
         ``max_speed_xy`` (m/s) limits the horizontal velocity setpoint (MPC_XY_VEL_MAX).
         """
         g = self._gains
@@ -158,7 +160,7 @@ class PositionController:
         if speed > max_speed_xy:
             velocity_sp[0:2] *= max_speed_xy / speed
         velocity_error = velocity_sp - estimate.velocity_enu
-        if integrate:
+        if integrate_position:
             self._velocity_integral[0:2] += velocity_error[0:2] * dt
             self._z_integral += error[2] * dt
         accel_sp = np.zeros(3)
@@ -178,7 +180,7 @@ class PositionController:
         quat_sp = _attitude_from_thrust(thrust_vector, setpoint.yaw_rad)
         collective = float(thrust_vector @ body_z)
 
-        torque = self._attitude_torque(estimate, quat_sp, produced[1:4], dt, integrate)
+        torque = self._attitude_torque(estimate, quat_sp, produced[1:4], dt, integrate_attitude)
         commands = self._allocation_inv @ np.concatenate([[collective], torque])
         return np.clip(commands, 0.0, 1.0)
 
