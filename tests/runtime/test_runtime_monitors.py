@@ -59,6 +59,9 @@ class FailsAfter:
 
 
 def _fly(port: int, controller, tmp_path, **config) -> tuple[FlightReport, object]:
+    # The stale-estimate rule is flown against the emulator (test_runtime_flight_e2e); here a
+    # stall of the stand-in process on the loaded machine must not pre-empt the rule tested.
+    config.setdefault("limits", SafetyLimits(stale_estimate_s=0.5))
     link = MavlinkLink(f"udpin://127.0.0.1:{port}")
     recorder = FlightRecorder(tmp_path / "flight.mcap")
     try:
@@ -83,7 +86,7 @@ def _assert_failsafe_stopped_stream(log, word: str, mode: str = "LAND") -> None:
 def test_heartbeat_loss_in_offboard_fails_safe_and_lands(fake_px4, tmp_path):
     port = fake_px4(speed=FAKE_SPEED, heartbeat_until=8.0)  # offboard starts at about 5 s
     report, log = _fly(port, LandingPD(VEHICLE), tmp_path,
-                       limits=SafetyLimits(heartbeat_timeout_s=1.5))
+                       limits=SafetyLimits(heartbeat_timeout_s=1.5, stale_estimate_s=0.5))
     assert report.failsafe is not None and "heartbeat lost" in report.failsafe
     assert report.offboard_s > 1.0 and report.landed_by == "failsafe"
     _assert_failsafe_stopped_stream(log, "heartbeat lost")
