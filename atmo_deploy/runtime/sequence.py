@@ -513,14 +513,19 @@ class FlightSequence:
         that are already landing), else AtmoError(reason) (a refusal before arming).
         """
         clock = self.telemetry.clock
-        start = clock.now()
+        start = clock.now() if clock.synced else None
+        start_wall = time.perf_counter()
         while True:
             self._pump()
             if safety:
                 self._check_safety()
             if condition():
                 return
-            if clock.now() - start > timeout_s:
+            if start is None and clock.synced:
+                start = clock.now()  # vehicle time counts from the first stamped message
+            elapsed = (clock.now() - start if start is not None
+                       else time.perf_counter() - start_wall)
+            if elapsed > timeout_s:
                 text = reason() if callable(reason) else reason
                 if failsafe or not safety:
                     raise FailsafeError(text)

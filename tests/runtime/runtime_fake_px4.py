@@ -9,7 +9,7 @@ at a set speed in Offboard (a runaway the runtime's envelope monitor must catch)
 RC_CHANNELS with the pilot's hand-over switch (channel 9) on, and can flip it off at a time.
 
     python runtime_fake_px4.py PORT [--speed N] [--heartbeat-until T] [--odometry-hz F]
-        [--offboard-drift M_S] [--rc-handover-off-at T]
+        [--offboard-drift M_S] [--rc-handover-off-at T] [--boot-time S]
 """
 
 from __future__ import annotations
@@ -31,16 +31,19 @@ class FakePx4:
     """The scripted vehicle; :meth:`step` does one pass of sending and receiving."""
 
     def __init__(self, port: int, speed: float, heartbeat_until: float,
-                 odometry_hz: float, offboard_drift: float, rc_off_at: float) -> None:
+                 odometry_hz: float, offboard_drift: float, rc_off_at: float,
+                 boot_time: float) -> None:
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                                source_component=1)
         self.speed, self.heartbeat_until, self.odometry_hz = speed, heartbeat_until, odometry_hz
         self.z_up, self.armed, self.mode, self.takeoff_alt = 0.0, False, HOLD, 1.25
         self.north, self.v_north, self.drift = 0.0, 0.0, offboard_drift
-        self.rc_off_at, self.next_rc = rc_off_at, 0.0
-        self.start = time.perf_counter()
-        self.last = 0.0
-        self.next_odometry = self.next_slow = 0.0
+        self.rc_off_at, self.next_rc = rc_off_at, boot_time
+        self.start = time.perf_counter() - boot_time / speed  # vehicle clock started earlier
+        self.last = boot_time
+        self.next_odometry = self.next_slow = boot_time
+        self.rc_off_at += boot_time
+        self.heartbeat_until += boot_time
 
     def step(self) -> None:
         """Advance the kinematics, send what is due, answer what arrived."""
@@ -112,9 +115,11 @@ def main() -> None:
     parser.add_argument("--odometry-hz", type=float, default=100.0)
     parser.add_argument("--offboard-drift", type=float, default=0.0)
     parser.add_argument("--rc-handover-off-at", type=float, default=math.inf)
+    parser.add_argument("--boot-time", type=float, default=0.0,
+                        help="vehicle time at start (s); the other times count from it")
     args = parser.parse_args()
     vehicle = FakePx4(args.port, args.speed, args.heartbeat_until, args.odometry_hz,
-                      args.offboard_drift, args.rc_handover_off_at)
+                      args.offboard_drift, args.rc_handover_off_at, args.boot_time)
     while True:
         with contextlib.suppress(OSError):  # nobody listens yet (ICMP port unreachable)
             vehicle.step()

@@ -108,7 +108,7 @@ def test_bad_controller_output_fails_safe_without_sending_it(fake_px4, tmp_path,
 
 
 def test_sigterm_in_offboard_fails_safe_lands_and_disarms(fake_px4, tmp_path):
-    port = fake_px4(speed=FAKE_SPEED)
+    port = fake_px4(speed=FAKE_SPEED, boot_time=3600.0)  # a vehicle up for an hour
     timer = threading.Timer(4.5, os.kill, (os.getpid(), signal.SIGTERM))  # offboard by then
     timer.start()
     try:
