@@ -43,6 +43,8 @@ class LagData:
         measurement_time_s: measurement times (s, ascending).
         measurement: measured signal (thrust or RPM^2, any unit).
         block: bootstrap block id per measurement (non-decreasing).
+        delay_min_s: smallest delay searched (s); a negative bound lets a fit reveal an offset
+            between the command and measurement clocks instead of hiding it at 0.
     """
 
     command_time_s: np.ndarray
@@ -50,6 +52,7 @@ class LagData:
     measurement_time_s: np.ndarray
     measurement: np.ndarray
     block: np.ndarray
+    delay_min_s: float = 0.0
 
 
 @dataclass
@@ -112,7 +115,7 @@ class _Objective:
 
     def solve(self, delay: float, rise: float, fall: float) -> tuple[float, np.ndarray,
                                                                      np.ndarray]:
-        rows = self.rows(max(delay, 0.0), rise, fall)
+        rows = self.rows(max(delay, self.data.delay_min_s), rise, fall)
         measurement = self.data.measurement
         normal = rows @ rows.T
         rhs = rows @ measurement
@@ -142,7 +145,7 @@ def fit_delay_and_lag(data: LagData, delay_max_s: float, resolution_s: float,
     """
     objective = _Objective(data)
     step = max(resolution_s, delay_max_s / 25)
-    delays = np.arange(0.0, delay_max_s + 1e-12, step)
+    delays = np.arange(data.delay_min_s, delay_max_s + 1e-12, step)
     profile = np.array([objective.sse(d, initial_time_constant_s, initial_time_constant_s)
                         for d in delays])
     delay = float(delays[np.argmin(profile)])
@@ -153,19 +156,19 @@ def fit_delay_and_lag(data: LagData, delay_max_s: float, resolution_s: float,
     simplex = start + np.array([[0.0, 0.0], [step, 0.0], [0.0, 0.05]])
     result = minimize(lambda p: objective.sse(p[0], np.exp(p[1]), np.exp(p[1])), start,
                       method="Nelder-Mead", options=_simplex_options(simplex, objective, start))
-    delay, log_t = float(max(result.x[0], 0.0)), float(result.x[1])
+    delay, log_t = float(max(result.x[0], data.delay_min_s)), float(result.x[1])
     time_constant = float(np.exp(log_t))
     total, coefficients, fitted = objective.solve(delay, time_constant, time_constant)
 
     def design_at(p: np.ndarray) -> np.ndarray:
-        return objective.design(max(p[0], 0.0), np.exp(p[1]), np.exp(p[1]))
+        return objective.design(max(p[0], data.delay_min_s), np.exp(p[1]), np.exp(p[1]))
 
     replicates = _linearised_bootstrap(design_at, np.array([delay, log_t]), coefficients, data,
                                        resolution_s, seed)
     delay_reps, t_reps = replicates[:, 0], np.exp(replicates[:, 1])
     blocks = len(np.unique(data.block))
     t_ci = percentile_interval(t_reps, time_constant, blocks)
-    delay_ci = percentile_interval(delay_reps, delay, min(blocks, _onsets(data)))
+    delay_ci = _delay_interval(delay_reps, delay, min(blocks, _onsets(data)), data, resolution_s)
     return LagFit(delay, time_constant, time_constant, delay_ci, t_ci, t_ci, coefficients, fitted,
                   *_quality(data, total), delay_reps, t_reps, t_reps, delays, profile)
 
@@ -180,23 +183,33 @@ def fit_rise_fall(data: LagData, start: LagFit, resolution_s: float,
     simplex = x0 + np.array([[0, 0, 0], [resolution_s, 0, 0], [0, 0.05, 0], [0, 0, 0.05]])
     result = minimize(lambda p: objective.sse(p[0], np.exp(p[1]), np.exp(p[2])), x0,
                       method="Nelder-Mead", options=_simplex_options(simplex, objective, x0))
-    delay = float(max(result.x[0], 0.0))
+    delay = float(max(result.x[0], data.delay_min_s))
     rise, fall = float(np.exp(result.x[1])), float(np.exp(result.x[2]))
     total, coefficients, fitted = objective.solve(delay, rise, fall)
 
     def design_at(p: np.ndarray) -> np.ndarray:
-        return objective.design(max(p[0], 0.0), np.exp(p[1]), np.exp(p[2]))
+        return objective.design(max(p[0], data.delay_min_s), np.exp(p[1]), np.exp(p[2]))
 
     replicates = _linearised_bootstrap(design_at, np.array([delay, np.log(rise), np.log(fall)]),
                                        coefficients, data, resolution_s, seed + 1)
     delay_reps = replicates[:, 0]
     rise_reps, fall_reps = np.exp(replicates[:, 1]), np.exp(replicates[:, 2])
     blocks = len(np.unique(data.block))
-    delay_ci = percentile_interval(delay_reps, delay, min(blocks, _onsets(data)))
+    delay_ci = _delay_interval(delay_reps, delay, min(blocks, _onsets(data)), data, resolution_s)
     return LagFit(delay, rise, fall, delay_ci,
                   percentile_interval(rise_reps, rise, blocks),
                   percentile_interval(fall_reps, fall, blocks), coefficients,
                   fitted, *_quality(data, total), delay_reps, rise_reps, fall_reps)
+
+
+def _delay_interval(replicates: np.ndarray, delay: float, n_blocks: int, data: LagData,
+                    resolution_s: float) -> tuple[float, float]:
+    """Delay interval clipped at the search bound; at the bound itself it is
+    [bound, bound + one sample]: the data say only that the delay is below one sample."""
+    if delay <= data.delay_min_s + 1e-9:
+        return data.delay_min_s, data.delay_min_s + resolution_s
+    low, high = percentile_interval(replicates, delay, n_blocks)
+    return max(low, data.delay_min_s), max(high, data.delay_min_s)
 
 
 def step_directions(data: LagData) -> tuple[int, int]:
@@ -248,17 +261,23 @@ def _linearised_bootstrap(design_at: Callable[[np.ndarray], np.ndarray], nonline
     """
     design = design_at(nonlinear)
     residual = data.measurement - design @ coefficients
+    at_bound = nonlinear[0] <= data.delay_min_s + 1e-9
     columns = []
     for index in range(len(nonlinear)):
+        if index == 0 and at_bound:
+            columns.append(np.zeros(len(residual)))  # held at the bound, see below
+            continue
         h = DELAY_STEP_FRACTION * resolution_s if index == 0 else 0.01
         up, down = nonlinear.copy(), nonlinear.copy()
         up[index] += h
-        down[index] = max(down[index] - h, 0.0) if index == 0 else down[index] - h
+        down[index] = max(down[index] - h, data.delay_min_s) if index == 0 else down[index] - h
         columns.append((design_at(up) - design_at(down)) @ coefficients
                        / (up[index] - down[index]))
     jacobian = np.column_stack([*columns, design])
     scale = np.sqrt(np.sum(jacobian**2, axis=0))
     scale[scale == 0] = 1.0
+    if at_bound:  # a delay at its bound is not resampled: a zero column would be singular
+        jacobian[:, 0] = 0.0
     jacobian = jacobian / scale
     starts = np.flatnonzero(np.r_[True, np.diff(data.block) != 0])
     p = jacobian.shape[1]
@@ -270,6 +289,8 @@ def _linearised_bootstrap(design_at: Callable[[np.ndarray], np.ndarray], nonline
     draws = rng.integers(0, n_blocks, size=(BOOTSTRAP_REPLICATES, n_blocks))
     weights = np.stack([np.bincount(row, minlength=n_blocks) for row in draws]).astype(float)
     normal = (weights @ jtj).reshape(-1, p, p) + 1e-12 * np.eye(p)
+    if at_bound:
+        normal[:, 0, 0] = 1.0
     delta = np.linalg.solve(normal, (weights @ jtr)[..., None])[..., 0] / scale
     # a replicate that leaves out every step of one kind cannot identify a constant: its
     # linearised step is meaningless, so it is dropped (NaN) rather than exponentiated

@@ -28,7 +28,6 @@ from atmo_deploy.sysid.estimate import (
     bootstrap_rows,
     linear_block_bootstrap,
     percentile_interval,
-    r_squared,
 )
 from atmo_deploy.sysid.lag_model import event_grid, lagged_response
 from atmo_deploy.vehicle import NUM_ROTORS, Vehicle
@@ -40,10 +39,15 @@ DELAY_MAX_S = 0.15
 MIN_EXCITATION = 0.01  # std of the commanded thrust fraction
 STEADY_RATE_RAD_S = 0.5  # |gyro| below this counts as steady flight
 AIRBORNE_FRACTION = 0.5  # thrust balance above half the weight counts as airborne
+AIRBORNE_HEIGHT_M = 0.2  # ... and, with odometry, this high above the lowest point
+LIFT_FRACTION = 0.7  # ... and thrust at the vehicle's c_T above 70 % of the weight
 MIN_SEGMENT_S = 1.0
 MAX_CLOCK_OFFSET_S = 1.0
 MIN_DIRECTION_STEPS = 3  # rise and fall each need this many command changes
 ODOMETRY_DERIVATIVE_S = 0.05  # half-window of the velocity derivative (s)
+CLOCK_OFFSET_SEARCH_S = 0.05  # negative delays searched: they reveal clock offsets
+SETTLE_TIME_CONSTANTS = 7.0  # after a command gap, ESC samples count from 7 T_m on
+MIN_COVERED_SAMPLES = 200
 
 
 class ReadableLog(Protocol):
@@ -93,9 +97,11 @@ class FlightSettings:
 
 
 def _times_s(log: ReadableLog, topic: str) -> tuple[np.ndarray, str]:
-    """Message times (s): the PX4 ``timestamp`` field when set and increasing, else log_time."""
+    """Message times (s): the PX4 ``timestamp`` field when set (99 % non-zero) and
+    non-decreasing, else the MCAP log_time."""
     stamps = log.arrays(topic, "timestamp").astype(np.float64) * 1e-6
-    if stamps.size and np.all(stamps > 0) and np.all(np.diff(stamps) >= 0):
+    # PX4's 0 means "not set"; one stamp 0 at boot (the emulator's first step) is still a clock
+    if stamps.size and np.mean(stamps > 0) >= 0.99 and np.all(np.diff(stamps) >= 0):
         return stamps, "timestamp"
     return log.arrays(topic, "log_time").astype(np.float64) * 1e-9, "log_time"
 
@@ -106,8 +112,7 @@ def fit_flight(log: ReadableLog, name: str, settings: FlightSettings) -> FlightF
     Raises:
         AtmoError: the log has none of the topics any fit needs.
     """
-    command_topic = next((t for t in (TOPICS.actuator_motors_in, TOPICS.actuator_motors_out)
-                          if log.has(t)), None)
+    command_topic = _command_topic(log)
     has_esc, has_imu = log.has(TOPICS.esc_status), log.has(TOPICS.sensor_combined)
     has_odometry = log.has(TOPICS.vehicle_odometry)
     if not ((command_topic and (has_esc or has_imu)) or has_odometry):
@@ -126,6 +131,44 @@ def fit_flight(log: ReadableLog, name: str, settings: FlightSettings) -> FlightF
     _fit_thrust_balance(log, command_topic, has_imu, lag, result, settings)
     result.estimates.append(_observation_latency(log, has_odometry, name))
     return result
+
+
+def _command_topic(log: ReadableLog) -> str | None:
+    """The motor-command topic that covers the most of the log's time.
+
+    ``/fmu/in/actuator_motors`` (what the companion sent: the latency is then the whole
+    actuation path) wins ties; ``/fmu/out/actuator_motors`` (as applied) also covers flight
+    outside offboard, as in the emulator's ground-truth logs.
+    """
+    best, best_span = None, -1.0
+    for topic in (TOPICS.actuator_motors_in, TOPICS.actuator_motors_out):
+        if not log.has(topic):
+            continue
+        times = log.arrays(topic, "log_time") * 1e-9
+        intervals = np.diff(times)
+        if intervals.size == 0:
+            continue
+        period = float(np.median(intervals))
+        span = float(np.sum(intervals[intervals <= max(5 * period, 0.1)]))
+        if span > best_span + 1.0:
+            best, best_span = topic, span
+    return best
+
+
+def _covered(command_time: np.ndarray, esc_time: np.ndarray, settle_s: float) -> np.ndarray:
+    """ESC samples driven by logged commands: the last command is recent (5 command periods
+    or 0.1 s) and the commands have been flowing for ``settle_s`` (state forgotten)."""
+    intervals = np.diff(command_time)
+    limit = max(5 * float(np.median(intervals)), 0.1) if intervals.size else 0.1
+    gap_before = np.r_[np.inf, intervals] > limit  # a command that follows a gap
+    segment_start = command_time[np.maximum.accumulate(
+        np.where(gap_before, np.arange(len(command_time)), 0))]
+    last = np.searchsorted(command_time, esc_time, side="right") - 1
+    valid = last >= 0
+    index = np.maximum(last, 0)
+    recent = esc_time - command_time[index] <= limit
+    settled = esc_time - segment_start[index] >= settle_s
+    return valid & recent & settled
 
 
 def _commands(log: ReadableLog, topic: str) -> tuple[np.ndarray, np.ndarray, str]:
@@ -181,6 +224,13 @@ def _fit_motor_lags(log: ReadableLog, command_topic: str | None, has_esc: bool,
         result.warnings.append(f"{name}: ESC rate {rate:.3g} Hz below {needed:.3g} Hz; no T_m "
                                f"or latency from this log")
         return None
+    covered = _covered(command_time, esc_time, SETTLE_TIME_CONSTANTS * nominal)
+    result.summary["lag_fit_esc_samples"] = int(covered.sum())
+    if covered.sum() < MIN_COVERED_SAMPLES:
+        result.estimates.extend(_null_lag(
+            f"only {int(covered.sum())} ESC samples follow logged motor commands (need "
+            f"{MIN_COVERED_SAMPLES})", name))
+        return None
     f = settings.thr_mdl_fac
     fraction = f * control**2 + (1 - f) * control
     resolution = 1.0 / rate
@@ -192,7 +242,8 @@ def _fit_motor_lags(log: ReadableLog, command_topic: str | None, has_esc: bool,
             result.warnings.append(f"{name}: motor {motor + 1} command nearly constant "
                                    f"(std {np.std(fraction[:, motor]):.3g}); skipped")
             continue
-        data = _motor_data(command_time, fraction[:, motor], esc_time, rpm[:, motor])
+        data = _motor_data(command_time, fraction[:, motor], esc_time[covered],
+                           rpm[covered, motor])
         symmetric = fit_delay_and_lag(data, DELAY_MAX_S, resolution, nominal,
                                       seed=settings.seed)
         ups, downs = step_directions(data)
@@ -217,7 +268,7 @@ def _motor_data(command_time: np.ndarray, fraction: np.ndarray, esc_time: np.nda
     stop = int(np.searchsorted(command_time, times[-1], side="right"))
     block = np.floor((times - times[0]) / BLOCK_S).astype(int)
     return LagData(command_time[start:stop], fraction[start:stop][None, :], times, measured,
-                   block)
+                   block, delay_min_s=-CLOCK_OFFSET_SEARCH_S)
 
 
 def _combine_motors(fits: list[MotorFit], result: FlightFit, rate: float) -> LagFit:
@@ -248,8 +299,7 @@ def _combine_motors(fits: list[MotorFit], result: FlightFit, rate: float) -> Lag
                  source=name),
         Estimate("T_m_fall", fall, "s", method + ", rise/fall model", fall_ci, n, quality,
                  source=name),
-        Estimate("latency", delay, "s", method + " (actuation dead time, command timestamp to "
-                 "ESC sample)", delay_ci, n, {"resolution_s": 1.0 / rate}, source=name),
+        _latency_estimate(delay, delay_ci, method, n, rate, result),
     ])
     for m in fits:
         lag = m.rise_fall if asymmetric else m.symmetric
@@ -301,6 +351,21 @@ def _specific_force(log: ReadableLog, has_imu: bool, has_odometry: bool, gravity
             "vehicle_odometry velocity derivative and attitude (no sensor_combined)")
 
 
+def _latency_estimate(delay: float, delay_ci: tuple[float, float], method: str, n: int,
+                      rate: float, result: FlightFit) -> Estimate:
+    """Actuation latency; a clearly negative delay means offset clocks, not a latency."""
+    method += " (actuation dead time, command timestamp to ESC sample)"
+    if delay_ci[1] < 0:
+        reason = (f"commands are stamped {-1e3 * delay:.1f} ms after the motors respond: the "
+                  f"command and ESC clocks are offset (e.g. the companion's vehicle-time "
+                  f"estimate), so the dead time cannot be told apart")
+        result.warnings.append(f"{result.name}: {reason}")
+        return Estimate.null("latency", "s", reason, method, n, result.name)
+    clipped = (max(delay_ci[0], 0.0), max(delay_ci[1], 0.0))
+    return Estimate("latency", max(delay, 0.0), "s", method, clipped, n,
+                    {"resolution_s": 1.0 / rate}, source=result.name)
+
+
 def _fit_thrust_balance(log: ReadableLog, command_topic: str | None, has_imu: bool,
                         lag: LagFit | None, result: FlightFit, settings: FlightSettings) -> None:
     name = result.name
@@ -334,7 +399,11 @@ def _fit_thrust_balance(log: ReadableLog, command_topic: str | None, has_imu: bo
     regressor = np.cos(tilt) * lagged
     measured = -force_z * vehicle.total_mass
     weight = vehicle.total_mass * vehicle.simulation.gravity
+    nominal_thrust = float(np.mean(vehicle.rotors.thrust_coefficient)) * regressor
     steady = (measured > AIRBORNE_FRACTION * weight) & (rate_norm < STEADY_RATE_RAD_S)
+    # on the ground the wheels carry the weight whatever the motors do: require the thrust
+    # the vehicle's nominal c_T predicts to be most of the weight, and height where known
+    steady &= (nominal_thrust > LIFT_FRACTION * weight) & _airborne(log, imu_time)
     steady &= imu_time > command_time[0] + delay + 5 * max(rise, fall)
     segments = _segments(imu_time, steady)
     used = np.zeros(len(imu_time), dtype=bool)
@@ -359,8 +428,24 @@ def _fit_thrust_balance(log: ReadableLog, command_topic: str | None, has_imu: bo
     result.estimates.append(Estimate(
         "c_T", float(coefficient[0]), "N", method,
         percentile_interval(replicates[:, 0], float(coefficient[0]), int(block[-1]) + 1),
-        int(used.sum()), {"r2": r_squared(measured[used], fitted), "steady_s": seconds},
+        int(used.sum()), {"rmse_n": float(np.sqrt(np.mean((measured[used] - fitted) ** 2))),
+                          "steady_s": seconds},
         source=name))
+
+
+def _airborne(log: ReadableLog, times: np.ndarray) -> np.ndarray:
+    """False where the odometry puts the vehicle within AIRBORNE_HEIGHT_M of the lowest point
+    of a log that takes off or lands (height range above 1.5 x that); all True otherwise."""
+    everywhere = np.ones(len(times), dtype=bool)
+    if not log.has(TOPICS.vehicle_odometry):
+        return everywhere
+    odometry_time, _ = _times_s(log, TOPICS.vehicle_odometry)
+    down = log.arrays(TOPICS.vehicle_odometry, "position").astype(np.float64)[:, 2]
+    finite = np.isfinite(down)
+    if finite.sum() < 2 or np.ptp(down[finite]) < 1.5 * AIRBORNE_HEIGHT_M:
+        return everywhere
+    height = down[finite].max() - np.interp(times, odometry_time[finite], down[finite])
+    return height > AIRBORNE_HEIGHT_M
 
 
 def _tilt_at(log: ReadableLog, times: np.ndarray, result: FlightFit) -> np.ndarray:
