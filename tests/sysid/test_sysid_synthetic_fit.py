@@ -123,7 +123,8 @@ def test_flight_esc_at_20_hz_is_too_slow_for_t_m(tmp_path: Path) -> None:
     assert result["c_T"].value == pytest.approx(28.15, rel=0.02)  # balance still works
 
 
-def _recorder_log(path: Path, truth: MotorTruth) -> None:
+def _recorder_log(path: Path, truth: MotorTruth, stamp_offset_s: float = 0.0,
+                  commands_until_s: float = 22.0) -> None:
     """ActuatorMotors + EscStatus written as a ROS 2 recorder would (mcap + mcap_ros2); unused
     motor slots are 0 (as a MAVLink bridge fills them), not PX4's NaN."""
     rng = np.random.default_rng(0)
@@ -145,7 +146,9 @@ def _recorder_log(path: Path, truth: MotorTruth) -> None:
                                               {"offered_qos_profiles": "[]"})
             channels[topic] = (channel, serialize_dynamic(msgtype, text)[msgtype])
         channel, encode = channels[TOPICS.actuator_motors_in]
-        for k, (t, u) in enumerate(zip(command_times, commands, strict=True)):
+        logged = command_times < commands_until_s
+        for k, (t, u) in enumerate(zip(command_times[logged] + stamp_offset_s,
+                                       commands[logged], strict=True)):
             message = {"timestamp": int(t * 1e6), "timestamp_sample": int(t * 1e6),
                        "reversible_flags": 0, "control": [float(u)] * 4 + [0.0] * 8}
             writer.add_message(channel, int(t * 1e9), encode(message), int(t * 1e9), k)
@@ -174,6 +177,34 @@ def test_flight_fit_on_a_ros2_recorder_file(tmp_path: Path) -> None:
     assert abs(result["latency"].value - 0.02) <= 1 / 500
     assert result["c_T"].value is None and "sensor_combined" in result["c_T"].reason
     assert result["observation_latency"].value is None
+
+
+def _recorded_fit(tmp_path: Path, truth: MotorTruth, **kwargs: float) -> dict:
+    path = tmp_path / "recorded.mcap"
+    _recorder_log(path, truth, **kwargs)
+    vehicle = load_vehicle(None).replace(rotors={"thr_mdl_fac": truth.thr_mdl_fac})
+    fit = fit_flight(read_flight_log(path), path.name,
+                     FlightSettings(vehicle, truth.thr_mdl_fac, 0))
+    return {e.name: e for e in fit.estimates} | {"_warnings": fit.warnings,
+                                                 "_summary": fit.summary}
+
+
+def test_commands_stamped_late_mean_offset_clocks_not_latency(tmp_path: Path) -> None:
+    truth = MotorTruth(time_constant_rise_s=0.1, time_constant_fall_s=0.1, delay_s=0.0)
+    result = _recorded_fit(tmp_path, truth, stamp_offset_s=0.015)
+    assert result["latency"].value is None
+    match = re.search(r"stamped ([\d.]+) ms after the motors respond", result["latency"].reason)
+    assert match and float(match.group(1)) == pytest.approx(15.0, abs=1.0)
+    assert result["T_m"].value == pytest.approx(0.1, rel=0.05)  # the lag is still right
+
+
+def test_only_esc_samples_driven_by_logged_commands_are_fitted(tmp_path: Path) -> None:
+    """Commands logged for the first 8 s only (offboard), ESC for 20 s."""
+    truth = MotorTruth(time_constant_rise_s=0.1, time_constant_fall_s=0.1, delay_s=0.01)
+    result = _recorded_fit(tmp_path, truth, commands_until_s=10.0)
+    assert result["T_m"].value == pytest.approx(0.1, rel=0.05)
+    assert abs(result["latency"].value - 0.01) <= 0.002
+    assert result["_summary"]["lag_fit_esc_samples"] < 8.0 / 0.002
 
 
 def test_log_without_needed_topics_is_an_error(tmp_path: Path) -> None:
