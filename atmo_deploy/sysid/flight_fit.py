@@ -275,19 +275,19 @@ def _combine_motors(fits: list[MotorFit], result: FlightFit, rate: float) -> Lag
     """Mean over motors; intervals from the mean of replicates drawn on the same blocks."""
     name = result.name
 
-    def combined(attribute: str, model: str) -> tuple[float, tuple[float, float]]:
-        values = [getattr(getattr(m, model), attribute) for m in fits]
-        replicates = np.mean([getattr(getattr(m, model), attribute.replace(
-            "_s", "_replicates")) for m in fits], axis=0)
-        value = float(np.mean(values))
+    def combined(quantity: str, model: str) -> tuple[float, tuple[float, float]]:
+        """Mean of ``quantity`` ("delay", "rise" or "fall") over motors, with its interval."""
+        fitted = [getattr(m, model) for m in fits]
+        value = float(np.mean([getattr(f, f"{quantity}_s") for f in fitted]))
+        replicates = np.mean([getattr(f, f"{quantity}_replicates") for f in fitted], axis=0)
         return value, percentile_interval(replicates, value, fits[0].symmetric.blocks)
 
-    rise, rise_ci = combined("rise_s", "rise_fall")
-    fall, fall_ci = combined("fall_s", "rise_fall")
+    rise, rise_ci = combined("rise", "rise_fall")
+    fall, fall_ci = combined("fall", "rise_fall")
     asymmetric = rise_ci[1] < fall_ci[0] or fall_ci[1] < rise_ci[0]
     model = "rise_fall" if asymmetric else "symmetric"
-    delay, delay_ci = combined("delay_s", model)
-    t_m, t_m_ci = combined("rise_s", "symmetric")
+    delay, delay_ci = combined("delay", model)
+    t_m, t_m_ci = combined("rise", "symmetric")
     n = sum(m.symmetric.n for m in fits)
     motors = ", ".join(str(m.motor + 1) for m in fits)
     method = (f"flight: delayed first-order lag of commanded thrust vs ESC RPM^2, exact "

@@ -18,6 +18,7 @@ from atmo_deploy.errors import AtmoError
 from atmo_deploy.flightlog import read_flight_log
 from atmo_deploy.sysid.estimate import BOOTSTRAP_SEED, Estimate
 from atmo_deploy.sysid.flight_fit import FlightFit, FlightSettings, fit_flight
+from atmo_deploy.sysid.randomization import Randomization
 from atmo_deploy.sysid.report import (
     Combined,
     combine,
@@ -130,7 +131,7 @@ def _stand_thr_mdl_fac(stand_fits: list[StandFit], vehicle: Vehicle) -> float:
 
 
 def _write_atomically(options: FitOptions, document: dict[str, Any], vehicle: Vehicle,
-                      randomization: Any, stand_fits: list[StandFit],
+                      randomization: Randomization, stand_fits: list[StandFit],
                       flight_fits: list[FlightFit], settings: StandSettings) -> list[Path]:
     target = options.output
     parent = target.parent if target.parent != Path("") else Path(".")
