@@ -133,3 +133,17 @@ def test_simulate_stand_rejects_bad_flags(tmp_path: Path) -> None:
     result = _run("simulate-stand", tmp_path / "x.csv", "--rate", "0")
     assert result.returncode == 2 and "--rate must be positive" in result.stderr
     assert not (tmp_path / "x.csv").exists()
+
+
+def test_fixed_seed_makes_the_report_reproducible(tmp_path: Path) -> None:
+    from atmo_deploy.sysid.pipeline import FitOptions, run_fit
+
+    documents = []
+    for name in ("first", "second"):
+        options = FitOptions(tmp_path / name, load_vehicle(None), plots=False, progress=False)
+        documents.append(run_fit([SAMPLE], options).document["parameters"])
+    assert documents[0] == documents[1]
+    other = FitOptions(tmp_path / "third", load_vehicle(None), plots=False, progress=False,
+                       seed=7)
+    assert run_fit([SAMPLE], other).document["parameters"]["c_T"]["ci95"] != \
+        documents[0]["c_T"]["ci95"]
