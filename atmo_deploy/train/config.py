@@ -99,6 +99,8 @@ class RewardConfig:
     """dt * sum over contact blocks of |dF| * dt."""
     distance_xy: float = 0.30
     """dt * exp(-d_xy / 0.25)."""
+    distance_linear: float = -0.5
+    """Departure: dt * d_xy (m), so that landing off-centre keeps costing until the end."""
     descending: float = 0.30
     """dt * exp(-(v_z + target)^2 / 0.25) before contact, dt after."""
     descent_speed: float = 0.5

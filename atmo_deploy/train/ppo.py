@@ -20,6 +20,7 @@ from tensordict import TensorDict
 from atmo_deploy import contract
 from atmo_deploy.train.config import PPOConfig
 from atmo_deploy.train.env import AtmoEnv, Step
+from atmo_deploy.train.rewards import TERMS
 
 OBS_GROUPS = {"actor": ["policy"], "critic": ["critic"]}
 
@@ -58,7 +59,9 @@ class RslVecEnv(VecEnv):
         self.episode_length_buf = torch.from_numpy(self.env.steps.copy())
         extras = {
             "time_outs": torch.from_numpy(step.truncated.astype(np.float32)).to(self.device),
-            "log": {f"/reward/{name}": float(value.mean()) for name, value in step.terms.items()},
+            # Every term, zero-scale ones as 0, so metrics.csv keeps its columns across configs.
+            "log": {f"/reward/{name}": float(step.terms[name].mean()) if name in step.terms
+                    else 0.0 for name in TERMS},
         }
         return (self.get_observations(),
                 torch.from_numpy(step.reward.astype(np.float32)).to(self.device),

@@ -110,6 +110,11 @@ def distance_xy(x: RewardInputs, cfg: RewardConfig) -> np.ndarray:
     return x.dt * np.exp(-x.distance_xy / 0.25)
 
 
+def distance_linear(x: RewardInputs, cfg: RewardConfig) -> np.ndarray:
+    """dt * d_xy (m): a pull towards the goal that never flattens out (the exp kernel does)."""
+    return x.dt * x.distance_xy
+
+
 def descent_target(height: np.ndarray, cfg: RewardConfig) -> np.ndarray:
     """Target descent speed (m/s, positive down): ``descent_speed``, slowed near the ground to
     ``descent_slowdown`` x height but not below ``descent_speed_min`` (released: 0.5 always)."""
@@ -177,6 +182,7 @@ TERMS: dict[str, Callable[[RewardInputs, RewardConfig], np.ndarray]] = {
     "died": died,
     "impulse": impulse,
     "distance_xy": distance_xy,
+    "distance_linear": distance_linear,
     "descending": descending,
     "tilt": tilt,
     "contact_in_acceptance": contact_in_acceptance,

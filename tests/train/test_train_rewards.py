@@ -62,6 +62,7 @@ def test_penalty_terms_hand_computed():
 def test_task_terms_hand_computed():
     x = inputs()
     np.testing.assert_allclose(rewards.distance_xy(x, CFG), DT * np.exp([-1.0, -2.0]))
+    np.testing.assert_allclose(rewards.distance_linear(x, CFG), [DT * 0.25, DT * 0.5])
     # env 0 has touched down (descending = 1); env 1 hovers at 0.2 m, where the target is
     # 1/s * 0.2 m = 0.2 m/s: exp(-(0 + .2)^2 / .25).
     np.testing.assert_allclose(rewards.descending(x, CFG), [DT, DT * math.exp(-0.16)])
