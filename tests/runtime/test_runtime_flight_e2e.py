@@ -24,8 +24,9 @@ from atmo_deploy.flightlog import TOPICS, read_flight_log
 
 POLICY = POLICY_DIR / "policy.onnx"
 SPEED = 2.0  # vehicle s per wall s: 100 ms of vehicle time = 50 ms wall of margin
-#: The hand-over happens about 7.2 s after the emulator starts (estimate ready, 1 s of
-#: telemetry, arm, 4 s take-off to 1.25 m, 1.2 s of stream); the policy lands about 3 s later.
+#: The hand-over happens 6-7 s after the emulator starts (estimate ready, 1 s of telemetry,
+#: arm, a 3-4 s take-off to 1.25 m, 1.2 s of stream); the policy lands about 3 s later. The
+#: test checks that the cut does fall in offboard.
 CUT_START_S, CUT_END_S = 8.0, 11.0
 
 pytestmark = pytest.mark.skipif(not POLICY.is_file(),
