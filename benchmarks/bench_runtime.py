@@ -74,6 +74,10 @@ def _inference_rows(directory: Path, note: str) -> list[dict]:
     obs = np.zeros((1, 69), dtype=np.float32)
     for backend, label in (("onnx", "onnxruntime"), ("torchscript", "torchscript")):
         policy = load_policy(directory, backend=backend)
+        if backend == "torchscript":
+            import torch
+
+            torch.set_num_threads(1)  # as atmo-deploy runs it; 2 threads contend at batch 1
         for _ in range(300):
             policy(obs)
         samples = []
@@ -83,8 +87,10 @@ def _inference_rows(directory: Path, note: str) -> list[dict]:
             samples.append((time.perf_counter() - started) * 1e6)
         p50, p99 = _percentiles(samples)
         target = "<= 50" if label == "onnxruntime" else ""
+        threads = "1 intra-op thread"
         rows.append({"area": AREA, "metric": f"inference p50 ({label})", "value": p50,
-                     "unit": "us", "target": target, "note": f"p99 {p99:.1f} us; {note}"})
+                     "unit": "us", "target": target,
+                     "note": f"p99 {p99:.1f} us; {threads}; {note}"})
     return rows
 
 

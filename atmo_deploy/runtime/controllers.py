@@ -30,7 +30,12 @@ def make_controller(kind: str, policy: str | Path | None, vehicle: Vehicle) -> C
         except ImportError as error:
             raise AtmoError(f"the RL controller is unavailable in this checkout ({error})") \
                 from None
-        return RLController(policy, vehicle=vehicle)
+        controller = RLController(policy, vehicle=vehicle)
+        if getattr(controller.policy, "backend", None) == "torchscript":
+            import torch
+
+            torch.set_num_threads(1)  # batch-1 inference: threads only contend (5 ms vs 20 us)
+        return controller
     if kind == "mpc":
         try:
             from atmo_deploy.mpc import MPCController

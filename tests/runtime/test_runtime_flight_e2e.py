@@ -33,15 +33,17 @@ pytestmark = pytest.mark.skipif(not POLICY.is_file(),
                                 reason=f"no shipped policy at {POLICY} (atmo-train issue)")
 
 
-def _command(tmp_path: Path, *extra: str, speed: float = SPEED) -> list[str]:
+def _command(tmp_path: Path, *extra: str, speed: float = SPEED,
+             policy: Path = POLICY) -> list[str]:
     return [sys.executable, "-m", "atmo_deploy.runtime.cli", "fly", "--sim", "--speed",
-            f"{speed:g}", "--policy", str(POLICY), "--log", str(tmp_path / "flight.mcap"),
+            f"{speed:g}", "--policy", str(policy), "--log", str(tmp_path / "flight.mcap"),
             "--report", str(tmp_path / "report.json"), *extra]
 
 
-def _fly(tmp_path: Path, *extra: str, timeout_s: float = 120.0) -> tuple[int, dict, str]:
-    result = subprocess.run(_command(tmp_path, *extra), capture_output=True, text=True,
-                            timeout=timeout_s, env=dict(os.environ, MAVLINK20="1"))
+def _fly(tmp_path: Path, *extra: str, timeout_s: float = 120.0,
+         policy: Path = POLICY) -> tuple[int, dict, str]:
+    result = subprocess.run(_command(tmp_path, *extra, policy=policy), capture_output=True,
+                            text=True, timeout=timeout_s, env=dict(os.environ, MAVLINK20="1"))
     report_path = tmp_path / "report.json"
     assert report_path.is_file(), result.stdout + result.stderr
     return result.returncode, json.loads(report_path.read_text()), result.stdout
@@ -164,9 +166,11 @@ def test_sigint_in_offboard_fails_safe_then_disarms_once_landed(tmp_path):
     assert "failsafe" in kinds
 
 
-def test_dry_run_runs_the_policy_on_live_telemetry_without_arming(tmp_path):
+@pytest.mark.parametrize("model", ["policy.onnx", "policy.pt"])
+def test_dry_run_runs_the_policy_on_live_telemetry_without_arming(tmp_path, model):
     truth = tmp_path / "truth.mcap"
-    code, report, stdout = _fly(tmp_path, "--dry-run", "--hil-log", str(truth))
+    code, report, stdout = _fly(tmp_path, "--dry-run", "--hil-log", str(truth),
+                                policy=POLICY_DIR / model)
     assert code == 0, stdout
     assert report["dry_run"] and report["failsafe"] is None
     assert report["ticks"] >= 0.9 * 3.0 / 0.02  # 3 s of vehicle time at 50 Hz
