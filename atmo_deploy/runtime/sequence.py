@@ -391,7 +391,7 @@ class FlightSequence:
         self._activity = None  # never another actuator setpoint from here on
         now = self.telemetry.clock.now()
         self.report.failsafe = cause
-        if self._offboard_start_s is not None:
+        if self._offboard_start_s is not None and self.report.landed_by is None:
             self.report.offboard_s = now - self._offboard_start_s
         if cause.startswith("stale estimate") and self.telemetry.odometry is not None:
             silence = odometry_silence_s(self.telemetry, time.perf_counter())
@@ -412,8 +412,10 @@ class FlightSequence:
                 self._disarm()
             except FailsafeError as error:
                 self.say(f"could not disarm: {error}")
-        self.report.landed_by = ("failsafe" if self.telemetry.status.landed
-                                 is LandedState.ON_GROUND else None)
+        if self.report.landed_by != "controller":  # a failsafe after touchdown keeps it
+            self.report.success = False
+            self.report.landed_by = ("failsafe" if self.telemetry.status.landed
+                                     is LandedState.ON_GROUND else None)
         self._final_distance()
 
     def _wait_landed(self, mode: FlightMode) -> None:
