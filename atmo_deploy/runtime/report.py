@@ -1,7 +1,7 @@
 """The landing report of one flight: what ``atmo-deploy fly`` prints and writes with --report.
 
 Success follows :mod:`atmo_deploy.landing` (wheels down within 0.4 m of the goal, slower than
-1 m/s, no failsafe), judged on the vehicle's own estimate.
+1 m/s, no failsafe before the touchdown), judged on the vehicle's own estimate.
 """
 
 from __future__ import annotations
@@ -46,7 +46,8 @@ class FlightReport:
     """The outcome of one flight (JSON keys are the attribute names).
 
     Attributes:
-        success: wheels touched down within 0.4 m of the goal slower than 1 m/s, no failsafe.
+        success: wheels touched down within 0.4 m of the goal slower than 1 m/s, with no
+            failsafe before the touchdown.
         touchdown_tilt_deg: arm tilt at the first wheel contact (deg).
         touchdown_speed: downward vertical speed at the sample before contact (m/s).
         distance_to_goal: horizontal distance from the goal at touchdown (m).
