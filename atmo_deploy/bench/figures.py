@@ -23,15 +23,13 @@ METRICS = (
     ("touchdown_speed", "touchdown speed (m/s)", (0.0, 2.5)),
     ("final_distance", "final distance to goal (m)", (0.0, 2.0)),
 )
-NO_TOUCHDOWN_SPEED = 2.5  # drawn at the top of the scale: the robot never touched down
+NO_DATA_COLOUR = "0.82"  # grey where a cell has no value (no touchdown within the episode)
 
 
 def _cell_means(rows: list[ResultRow], metric: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     cells: dict[tuple[float, float], list[float]] = {}
     for row in rows:
         value = getattr(row, metric)
-        if metric == "touchdown_speed" and not np.isfinite(value):
-            value = NO_TOUCHDOWN_SPEED
         cells.setdefault((row.magnitude_cT, row.angle_deg), []).append(value)
     keys = sorted(cells)
     magnitudes = np.array([k[0] for k in keys])
@@ -55,15 +53,25 @@ def _spans_an_area(magnitudes: np.ndarray, angles: np.ndarray) -> bool:
 
 def _panel(axis, rows: list[ResultRow], metric: str, limits: tuple[float, float]):
     magnitudes, angles, values = _cell_means(rows, metric)
+    known = np.isfinite(values)
+    axis.set_facecolor(NO_DATA_COLOUR)
     image = None
-    if _spans_an_area(magnitudes, angles):
+    if _spans_an_area(magnitudes[known], angles[known]):
         fine_m, fine_a = np.meshgrid(np.linspace(magnitudes.min(), magnitudes.max(), 120),
                                      np.linspace(angles.min(), angles.max(), 120))
-        surface = griddata((magnitudes, angles), values, (fine_m, fine_a), method="linear")
+        surface = griddata((magnitudes[known], angles[known]), values[known], (fine_m, fine_a),
+                           method="linear")
         image = axis.pcolormesh(fine_m, fine_a, surface, vmin=limits[0], vmax=limits[1],
                                 cmap="viridis", shading="auto")
-    scatter = axis.scatter(magnitudes, angles, c=values, vmin=limits[0], vmax=limits[1],
-                           cmap="viridis", edgecolors="white", linewidths=0.6, s=28)
+    scatter = axis.scatter(magnitudes[known], angles[known], c=values[known], vmin=limits[0],
+                           vmax=limits[1], cmap="viridis", edgecolors="white", linewidths=0.6,
+                           s=28)
+    if not known.all():
+        axis.scatter(magnitudes[~known], angles[~known], marker="x", color="crimson", s=30,
+                     linewidths=1.2, label="no touchdown")
+        axis.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    axis.set_xlim(magnitudes.min() - 0.2, magnitudes.max() + 0.2)
+    axis.set_ylim(angles.min() - 3, angles.max() + 3)
     axis.set_xlabel("push magnitude (c_T)")
     axis.set_ylabel("push direction (deg, body xy)")
     return image if image is not None else scatter

@@ -76,6 +76,7 @@ def run_policy_grid(policy: str | Path, vehicle: Vehicle, pushes: Pushes, condit
                     seed: int, conditions: BenchConditions, name: str = "rl"
                     ) -> list[ResultRow]:
     """All ``pushes`` for a policy bundle, in one batch; one row per push."""
+    from atmo_deploy.train.config import EnvConfig
     from atmo_deploy.train.evaluate import EvalSpec, evaluate
 
     n = len(pushes[0])
@@ -90,7 +91,12 @@ def run_policy_grid(policy: str | Path, vehicle: Vehicle, pushes: Pushes, condit
         position_enu=np.tile([0.0, 0.0, conditions.start_height_m], (n, 1)),
         quat_enu_flu=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), tilt_rad=np.zeros(n),
     )
-    result = evaluate(str(policy), vehicle, spec)
+    # The benchmark watches recovery: no envelope terminations (as the released benchmark),
+    # only non-finite states end an episode early.
+    env_config = EnvConfig(max_speed=math.inf, max_distance_xy=math.inf, max_height=math.inf,
+                           max_body_rate=math.inf, terminate_on_belly_landing=False,
+                           episode_length_s=conditions.duration_s)
+    result = evaluate(str(policy), vehicle, spec, env_config=env_config)
     return _rows(name, condition, seed, pushes, result.outcome)
 
 
