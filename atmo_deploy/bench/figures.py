@@ -82,7 +82,7 @@ def heatmap_figure(rows: list[ResultRow], condition: str, path: Path) -> Path:
     selected = [r for r in rows if r.condition == condition]
     controllers = sorted({r.controller for r in selected})
     columns = max(len(controllers), 1)
-    figure, axes = plt.subplots(len(METRICS), columns, figsize=(4.6 * columns, 7.6),
+    figure, axes = plt.subplots(len(METRICS), columns, figsize=(max(4.6 * columns, 6.4), 7.6),
                                 squeeze=False, constrained_layout=True)
     for column, controller in enumerate(controllers):
         group = [r for r in selected if r.controller == controller]
@@ -92,7 +92,8 @@ def heatmap_figure(rows: list[ResultRow], condition: str, path: Path) -> Path:
             axis.set_title(f"{controller.upper()}, {condition}: {label.split(' (')[0]}")
             if column == columns - 1:
                 figure.colorbar(mappable, ax=axes[row_index].tolist(), label=label)
-    figure.suptitle(f"Push recovery, {condition} actuators (push at t = 0.5 s for 0.1 s)")
+    figure.suptitle(f"Push recovery, {condition} actuators (push at t = 0.5 s for 0.1 s)",
+                    fontsize=11)
     tmp = path.with_name(path.stem + ".tmp.png")
     figure.savefig(tmp, dpi=110)
     plt.close(figure)
