@@ -23,7 +23,7 @@ from atmo_deploy.errors import AtmoError
 class EnvConfig:
     """The morpho-transition task (units: m, s, rad unless stated)."""
 
-    num_envs: int = 1024
+    num_envs: int = 512
     """Parallel simulations in one ``mujoco.batch.Batch``."""
     episode_length_s: float = 5.0
     """Episode length (paper: 5 s at 50 Hz = 250 control steps)."""
@@ -99,8 +99,9 @@ class RewardConfig:
     """dt * sum over contact blocks of |dF| * dt."""
     distance_xy: float = 0.30
     """dt * exp(-d_xy / 0.25)."""
-    distance_linear: float = -0.5
-    """Departure: dt * d_xy (m), so that landing off-centre keeps costing until the end."""
+    distance_linear: float = 0.0
+    """Departure: dt * d_xy (m), so that landing off-centre keeps costing until the end (-0.5
+    from update 750 in the default stages)."""
     descending: float = 0.30
     """dt * exp(-(v_z + target)^2 / 0.25) before contact, dt after."""
     descent_speed: float = 0.5
@@ -141,7 +142,7 @@ class RewardConfig:
 class PPOConfig:
     """PPO (rsl_rl ``PPO`` with ``MLPModel`` actor and critic)."""
 
-    horizon: int = 24
+    horizon: int = 32
     """Control steps per environment per update (released: 24)."""
     num_epochs: int = 4
     """Passes over each batch (released: 5)."""
@@ -179,10 +180,10 @@ class PPOConfig:
 class RunConfig:
     """Length, logging and evaluation of a run."""
 
-    max_env_steps: int = 20_000_000
+    max_env_steps: int = 100_000_000
     """Stop after this many environment steps."""
-    max_wall_time_s: float = 900.0
-    """Stop after this wall time (s)."""
+    max_wall_time_s: float = 4200.0
+    """Stop after this wall time (s; the shipped run's budget on the shared 2-core machine)."""
     eval_interval_s: float = 90.0
     """Deterministic evaluation every this many seconds of training (time-to-quality curve)."""
     eval_episodes: int = 256
@@ -195,6 +196,28 @@ class RunConfig:
     """torch intra-op threads."""
 
 
+@dataclass(frozen=True)
+class RewardStage:
+    """From PPO update ``at_update`` on, ``reward`` overrides apply (stages accumulate)."""
+
+    at_update: int
+    reward: dict[str, Any]
+
+
+# The schedule of the shipped run (a hand-made curriculum, see docs/training.md): first learn to
+# land at all, then pull landings to the centre, then raise the touchdown-tilt requirement while
+# keeping the landing soft.
+DEFAULT_STAGES: tuple[RewardStage, ...] = (
+    RewardStage(750, {"distance_linear": -0.5}),
+    RewardStage(1050, {"touchdown_tilt_low": math.radians(55.0),
+                       "touchdown_tilt_high": math.radians(75.0),
+                       "touchdown_speed_good": 0.5, "touchdown_speed_bad": 1.0}),
+    RewardStage(1450, {"touchdown_bonus": 10.0, "touchdown_tilt_low": math.radians(60.0),
+                       "touchdown_tilt_high": math.radians(72.0),
+                       "touchdown_speed_good": 0.4, "touchdown_speed_bad": 0.8}),
+)
+
+
 @dataclass
 class TrainConfig:
     """The whole training configuration."""
@@ -203,6 +226,16 @@ class TrainConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    stages: tuple[RewardStage, ...] = DEFAULT_STAGES
+    """Reward overrides that start at given PPO updates (``stages: []`` in YAML: none)."""
+
+    def reward_at(self, update: int) -> RewardConfig:
+        """The reward configuration in force at PPO update ``update``."""
+        reward = self.reward
+        for stage in sorted(self.stages, key=lambda s: s.at_update):
+            if update >= stage.at_update:
+                reward = _apply(reward, stage.reward, f"stages[{stage.at_update}].reward")
+        return reward
 
     def to_dict(self) -> dict[str, Any]:
         """Plain data (lists for tuples), for YAML and the bundle metadata."""
@@ -210,8 +243,12 @@ class TrainConfig:
             if isinstance(value, tuple):
                 return list(value)
             return value
-        return {name: {k: plain(v) for k, v in dataclasses.asdict(getattr(self, name)).items()}
-                for name in ("env", "reward", "ppo", "run")}
+        out: dict[str, Any] = {
+            name: {k: plain(v) for k, v in dataclasses.asdict(getattr(self, name)).items()}
+            for name in ("env", "reward", "ppo", "run")}
+        out["stages"] = [{"at_update": s.at_update, "reward": dict(s.reward)}
+                         for s in self.stages]
+        return out
 
 
 def _apply(section: Any, overrides: dict[str, Any], where: str) -> Any:
@@ -234,6 +271,19 @@ def _apply(section: Any, overrides: dict[str, Any], where: str) -> Any:
     return dataclasses.replace(section, **values)
 
 
+def _stages(data: Any, reward: RewardConfig, where: str) -> tuple[RewardStage, ...]:
+    if not isinstance(data, list):
+        raise AtmoError(f"{where}.stages: expected a list of {{at_update, reward}}")
+    stages = []
+    for i, entry in enumerate(data):
+        if not isinstance(entry, dict) or set(entry) != {"at_update", "reward"} \
+                or not isinstance(entry["at_update"], int) or not isinstance(entry["reward"], dict):
+            raise AtmoError(f"{where}.stages[{i}]: expected {{at_update: int, reward: mapping}}")
+        _apply(reward, entry["reward"], f"{where}.stages[{i}].reward")  # validate keys now
+        stages.append(RewardStage(entry["at_update"], dict(entry["reward"])))
+    return tuple(stages)
+
+
 def config_from_dict(data: dict[str, Any] | None, where: str = "config") -> TrainConfig:
     """Defaults overridden by ``data`` (sections ``env``, ``reward``, ``ppo``, ``run``)."""
     config = TrainConfig()
@@ -242,8 +292,12 @@ def config_from_dict(data: dict[str, Any] | None, where: str = "config") -> Trai
     if not isinstance(data, dict):
         raise AtmoError(f"{where}: expected a mapping of sections")
     for name, overrides in data.items():
+        if name == "stages":
+            config.stages = _stages(overrides, config.reward, where)
+            continue
         if name not in ("env", "reward", "ppo", "run"):
-            raise AtmoError(f"{where}: unknown section {name!r} (env, reward, ppo, run)")
+            raise AtmoError(f"{where}: unknown section {name!r} (env, reward, ppo, run, "
+                            "stages)")
         if not isinstance(overrides, dict):
             raise AtmoError(f"{where}.{name}: expected a mapping")
         setattr(config, name, _apply(getattr(config, name), overrides, f"{where}.{name}"))

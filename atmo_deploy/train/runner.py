@@ -7,7 +7,8 @@ clock and keep the best policy)::
     GAE returns; PPO update (epochs x minibatches)
     every eval_interval_s: deterministic evaluation -> time-to-quality curve, keep the best
 
-Outputs in the run directory: ``config.yaml`` (the full config), ``metrics.csv`` (one row per
+Outputs in the run directory: ``config.yaml`` (the full config, loadable with ``--config``),
+``run.yaml`` (seed, randomisation source), ``metrics.csv`` (one row per
 update: throughput, losses, reward terms, training-episode statistics), ``curve.csv``
 (deterministic success and touchdown tilt against wall time) with ``curve.png``,
 ``checkpoint.pt`` (resumable) and
@@ -104,9 +105,10 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
     out.mkdir(parents=True, exist_ok=True)
     torch.set_num_threads(config.run.torch_threads)
     torch.manual_seed(seed)
-    (out / "config.yaml").write_text(yaml.safe_dump(
-        {**config.to_dict(), "seed": seed, "randomization": randomization_source or "paper"},
-        sort_keys=False))
+    (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
+    (out / "run.yaml").write_text(yaml.safe_dump(
+        {"seed": seed, "randomization": randomization_source or "paper defaults",
+         "device": device}, sort_keys=False))
     env = AtmoEnv(vehicle, config.env, config.reward, ranges, seed=seed)
     venv = RslVecEnv(env, device)
     alg = build_ppo(venv, config.ppo)
@@ -136,6 +138,7 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
             next_eval = wall + run.eval_interval_s
         if state["env_steps"] >= run.max_env_steps or wall >= run.max_wall_time_s:
             break
+        env.reward_config = config.reward_at(state["iteration"])
         t0 = time.perf_counter()
         stats = _EpisodeStats()
         reward_sum = 0.0

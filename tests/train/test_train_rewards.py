@@ -99,7 +99,7 @@ def test_touchdown_gates_and_gated_contact():
 def test_compute_rewards_scales_and_names_every_term():
     x = inputs()
     total, terms = rewards.compute_rewards(x, CFG)
-    assert set(terms) == set(rewards.TERMS)
+    assert set(terms) == set(rewards.TERMS) - {"distance_linear"}  # scale 0 before its stage
     assert terms["died"][1] == pytest.approx(CFG.died)
     assert terms["touchdown_bonus"][0] == pytest.approx(CFG.touchdown_bonus * 0.25 * 0.6875)
     np.testing.assert_allclose(total, np.sum(list(terms.values()), axis=0))

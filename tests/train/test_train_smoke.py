@@ -8,13 +8,14 @@ import json
 import torch
 import yaml
 
+from atmo_deploy.sysid.randomization import default_randomization, save_randomization
 from atmo_deploy.train import cli
 from atmo_deploy.train.config import config_from_dict
 from atmo_deploy.train.domain import default_ranges
 from atmo_deploy.train.env import AtmoEnv
 from atmo_deploy.train.evaluate import mean_step_reward
 from atmo_deploy.train.ppo import DeterministicPolicy, RslVecEnv, build_ppo
-from atmo_deploy.vehicle import load_vehicle
+from atmo_deploy.vehicle import load_vehicle, save_vehicle
 
 VEHICLE = load_vehicle(None)
 RANGES = default_ranges(VEHICLE)
@@ -31,9 +32,13 @@ SMOKE = {
 def test_smoke_training_learns_and_exports(tmp_path, capsys):
     config = tmp_path / "smoke.yaml"
     config.write_text(yaml.safe_dump(SMOKE))
+    randomization = tmp_path / "randomization.yaml"
+    save_randomization(default_randomization(VEHICLE), randomization)
+    vehicle = tmp_path / "vehicle.yaml"
+    save_vehicle(VEHICLE, vehicle)
     run = tmp_path / "run"
-    assert cli.main(["--config", str(config), "--seed", "1", "--no-progress", "-o",
-                     str(run)]) == 0
+    assert cli.main(["--config", str(config), "--seed", "1", "--no-progress", "--randomization",
+                     str(randomization), "--vehicle", str(vehicle), "-o", str(run)]) == 0
     rows = list(csv.DictReader((run / "metrics.csv").open()))
     assert len(rows) == ITERATIONS  # the step budget, not the (generous) wall limit, ended it
     # Same task, same seed, deterministic policies: the untrained actor (seed 1) vs the bundle.
@@ -52,6 +57,8 @@ def test_smoke_training_learns_and_exports(tmp_path, capsys):
         assert (run / name).exists(), name
     meta = json.loads((run / "policy" / "policy.json").read_text())
     assert meta["training"]["env_steps"] == 256 * 16 * len(rows)
+    assert meta["randomization"]["source"] == str(randomization)
+    assert meta["randomization"]["motor_time_constant"]["low"] == 0.10
     assert meta["evaluation"]["episodes"] == 64
     capsys.readouterr()
     assert cli.main(["eval", "--policy", str(run / "policy"), "--episodes", "16", "--json",
