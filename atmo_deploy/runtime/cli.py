@@ -17,6 +17,7 @@ from atmo_deploy.runtime.controllers import CONTROLLERS, make_controller
 from atmo_deploy.runtime.link import FlightMode, MavlinkLink
 from atmo_deploy.runtime.recorder import FlightRecorder
 from atmo_deploy.runtime.report import FlightReport
+from atmo_deploy.runtime.safety import SafetyLimits
 from atmo_deploy.runtime.sequence import FlightSequence, FlyConfig
 from atmo_deploy.runtime.sim import EmulatorProcess, free_udp_port
 from atmo_deploy.vehicle import Vehicle, load_vehicle
@@ -57,6 +58,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="hand-over height above home in m (default 1.25, as the paper)")
     fly.add_argument("--failsafe", choices=("land", "hold"), default="land",
                      help="flight-controller mode on failsafe (default land)")
+    fly.add_argument("--stale-limit-ms", type=float, default=100.0, metavar="MS",
+                     help="failsafe when no ODOMETRY arrives for this long, in ms of vehicle "
+                     "time (default 100)")
     fly.add_argument("--log", help="flight log .mcap (default runs/flights/<UTC time>.mcap)")
     fly.add_argument("--report", help="write the landing report as JSON here")
     fly.add_argument("--dry-run", action="store_true",
@@ -68,9 +72,12 @@ def build_parser() -> argparse.ArgumentParser:
 def _config(args: argparse.Namespace) -> FlyConfig:
     if not 0.3 <= args.takeoff_alt <= 2.5:
         raise AtmoError(f"--takeoff-alt {args.takeoff_alt} m is outside [0.3, 2.5] m")
+    if not 20.0 <= args.stale_limit_ms <= 1000.0:
+        raise AtmoError(f"--stale-limit-ms {args.stale_limit_ms:g} is outside [20, 1000] ms")
     return FlyConfig(goal_xy_enu=args.goal, takeoff_alt_m=args.takeoff_alt,
                      failsafe_mode=FlightMode.LAND if args.failsafe == "land"
-                     else FlightMode.HOLD, dry_run=args.dry_run)
+                     else FlightMode.HOLD, dry_run=args.dry_run,
+                     limits=SafetyLimits(stale_estimate_s=args.stale_limit_ms * 1e-3))
 
 
 def _cmd_fly(args: argparse.Namespace) -> int:

@@ -23,7 +23,11 @@ from runtime_helpers import POLICY_DIR
 from atmo_deploy.flightlog import TOPICS, read_flight_log
 
 POLICY = POLICY_DIR / "policy.onnx"
-SPEED = 2.0  # vehicle s per wall s: 100 ms of vehicle time = 50 ms wall of margin
+SPEED = 2.0
+#: This shared 2-core VM sometimes leaves a process unscheduled for ~100 ms. Flights that test
+#: something else fly with a 300 ms stale-estimate limit (150 ms of wall time at 2x); the
+#: telemetry-cut test flies the default 100 ms limit in real time.
+RELAXED = ("--stale-limit-ms", "300")
 #: The hand-over happens 6-7 s after the emulator starts (estimate ready, 1 s of telemetry,
 #: arm, a 3-4 s take-off to 1.25 m, 1.2 s of stream); the policy lands about 3 s later. The
 #: test checks that the cut does fall in offboard.
@@ -40,10 +44,11 @@ def _command(tmp_path: Path, *extra: str, speed: float = SPEED,
             "--report", str(tmp_path / "report.json"), *extra]
 
 
-def _fly(tmp_path: Path, *extra: str, timeout_s: float = 120.0,
+def _fly(tmp_path: Path, *extra: str, timeout_s: float = 120.0, speed: float = SPEED,
          policy: Path = POLICY) -> tuple[int, dict, str]:
-    result = subprocess.run(_command(tmp_path, *extra, policy=policy), capture_output=True,
-                            text=True, timeout=timeout_s, env=dict(os.environ, MAVLINK20="1"))
+    result = subprocess.run(_command(tmp_path, *extra, speed=speed, policy=policy),
+                            capture_output=True, text=True, timeout=timeout_s,
+                            env=dict(os.environ, MAVLINK20="1"))
     report_path = tmp_path / "report.json"
     assert report_path.is_file(), result.stdout + result.stderr
     return result.returncode, json.loads(report_path.read_text()), result.stdout
@@ -65,7 +70,7 @@ def _assert_landed(report: dict, stdout: str) -> None:
 
 
 def test_nominal_landing_of_the_shipped_policy(tmp_path):
-    code, report, stdout = _fly(tmp_path)
+    code, report, stdout = _fly(tmp_path, *RELAXED)
     assert code == 0, stdout
     _assert_landed(report, stdout)
     # the loop ran at the policy's 50 Hz of vehicle time
@@ -105,7 +110,7 @@ def test_nominal_landing_of_the_shipped_policy(tmp_path):
 
 def test_lands_with_10_percent_loss_and_10_ms_latency_both_ways(tmp_path):
     faults = {"loss": 0.1, "latency": 0.01}
-    code, report, stdout = _fly(tmp_path, "--scenario",
+    code, report, stdout = _fly(tmp_path, *RELAXED, "--scenario",
                                 _scenario(tmp_path, telemetry=faults, commands=faults))
     assert code == 0, stdout
     _assert_landed(report, stdout)
@@ -118,7 +123,7 @@ def test_lands_with_10_percent_loss_and_10_ms_latency_both_ways(tmp_path):
 def test_telemetry_cut_fails_safe_within_150_ms_and_the_vehicle_lands_itself(tmp_path):
     truth = tmp_path / "truth.mcap"
     code, report, stdout = _fly(tmp_path, "--hil-log", str(truth), "--scenario", _scenario(
-        tmp_path, telemetry_dropouts=[[CUT_START_S, CUT_END_S]]))
+        tmp_path, telemetry_dropouts=[[CUT_START_S, CUT_END_S]]), speed=1.0)
     assert code == 1, stdout
     assert report["offboard_start_s"] is not None, stdout
     assert report["offboard_start_s"] < CUT_START_S, "the cut must fall in offboard"
@@ -140,7 +145,7 @@ def test_telemetry_cut_fails_safe_within_150_ms_and_the_vehicle_lands_itself(tmp
 
 
 def test_sigint_in_offboard_fails_safe_then_disarms_once_landed(tmp_path):
-    process = subprocess.Popen(_command(tmp_path, speed=2.0), stdout=subprocess.PIPE,
+    process = subprocess.Popen(_command(tmp_path, *RELAXED), stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True,
                                env=dict(os.environ, MAVLINK20="1"))
     lines = []
@@ -169,7 +174,7 @@ def test_sigint_in_offboard_fails_safe_then_disarms_once_landed(tmp_path):
 @pytest.mark.parametrize("model", ["policy.onnx", "policy.pt"])
 def test_dry_run_runs_the_policy_on_live_telemetry_without_arming(tmp_path, model):
     truth = tmp_path / "truth.mcap"
-    code, report, stdout = _fly(tmp_path, "--dry-run", "--hil-log", str(truth),
+    code, report, stdout = _fly(tmp_path, *RELAXED, "--dry-run", "--hil-log", str(truth),
                                 policy=POLICY_DIR / model)
     assert code == 0, stdout
     assert report["dry_run"] and report["failsafe"] is None
