@@ -13,7 +13,7 @@ from atmo_deploy.flightlog import TOPICS, read_flight_log
 def test_mpc_flies_through_the_same_loop(tmp_path):
     result = subprocess.run(
         [sys.executable, "-m", "atmo_deploy.runtime.cli", "fly", "--sim", "--speed", "1",
-         "--controller", "mpc", "--log", str(tmp_path / "f.mcap"),
+         "--controller", "mpc", "--stale-limit-ms", "300", "--log", str(tmp_path / "f.mcap"),
          "--report", str(tmp_path / "r.json")],
         capture_output=True, text=True, timeout=180, env=dict(os.environ, MAVLINK20="1"))
     report = json.loads((tmp_path / "r.json").read_text())
