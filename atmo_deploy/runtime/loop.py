@@ -69,7 +69,6 @@ class ControlLoop:
         self.controller = controller
         self.schedule = TickSchedule(controller.control_period)
         self.stats = LoopStats()
-        self.last_command: Command | None = None
         self._link = link
         self._clock = clock
         self._recorder = recorder
@@ -106,7 +105,6 @@ class ControlLoop:
             self._link.send_actuators(round(state.time_s * 1e6), command.motors,
                                       command.tilt_rate)
         sent = time.perf_counter()
-        self.last_command = command
         own_us = getattr(self.controller, "infer_us", None)
         inference_us = float(own_us) if own_us is not None else (inferred - started) * 1e6
         now_s = self._clock.now(sent)

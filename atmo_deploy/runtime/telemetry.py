@@ -17,8 +17,6 @@ import numpy as np
 from atmo_deploy.control import VehicleState
 from atmo_deploy.frames import frd_to_flu, ned_to_enu, quat_ned_frd_to_enu_flu
 from atmo_deploy.runtime.link import (
-    AppliedMotors,
-    EscRpm,
     FlightMode,
     Heartbeat,
     Landed,
@@ -138,8 +136,6 @@ class Telemetry:
         self.status = VehicleStatus()
         self.odometry: Odometry | None = None
         self.tilt: TiltFeedback | None = None
-        self.applied: AppliedMotors | None = None
-        self.esc: EscRpm | None = None
         self.rc: RcChannels | None = None
         self._odometry_times: deque[float] = deque(maxlen=200)
 
@@ -163,10 +159,6 @@ class Telemetry:
             self.status.prearm_ok = event.prearm_ok
         elif isinstance(event, Landed):
             self.status.landed = event.state
-        elif isinstance(event, AppliedMotors):
-            self.applied = event
-        elif isinstance(event, EscRpm):
-            self.esc = event
         elif isinstance(event, VehicleTime):
             self._stamp(event.time_us, event.received_s)
 
