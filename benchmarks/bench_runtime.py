@@ -141,10 +141,13 @@ def _flight_rows(directory: Path, note: str) -> list[dict]:
             {"area": AREA, "metric": "state age p50 (in flight)",
              "value": report["state_age_ms_p50"], "unit": "ms",
              "note": "estimate stamp -> command sent, vehicle time"}]
-    if report.get("success") is not None:
+    if report.get("touchdown_tilt_deg") is not None:
         rows.append({"area": AREA, "metric": "flight landed", "value": str(report["success"]),
-                     "unit": "", "note": f"tilt {report['touchdown_tilt_deg']} deg, "
-                     f"{report['touchdown_speed']} m/s, {report['distance_to_goal']} m"})
+                     "unit": "", "note": f"tilt {report['touchdown_tilt_deg']:.1f} deg, "
+                     f"{report['touchdown_speed']:.2f} m/s, {report['distance_to_goal']:.2f} m"})
+    else:
+        rows.append({"area": AREA, "metric": "flight landed", "value": "False", "unit": "",
+                     "note": f"failsafe: {report.get('failsafe')}"})
     return rows
 
 
