@@ -215,6 +215,8 @@ DEFAULT_STAGES: tuple[RewardStage, ...] = (
     RewardStage(1450, {"touchdown_bonus": 10.0, "touchdown_tilt_low": math.radians(60.0),
                        "touchdown_tilt_high": math.radians(72.0),
                        "touchdown_speed_good": 0.4, "touchdown_speed_bad": 0.8}),
+    RewardStage(1750, {"touchdown_bonus": 16.0, "touchdown_tilt_low": math.radians(55.0),
+                       "touchdown_tilt_high": math.radians(77.0)}),
 )
 
 

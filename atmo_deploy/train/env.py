@@ -19,7 +19,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 
-import mujoco
 import numpy as np
 from mujoco import batch as mjbatch
 
@@ -220,8 +219,10 @@ class AtmoEnv:
     def reset(self, ids: np.ndarray, spec: EpisodeSpec) -> None:
         """Start episodes ``spec`` (one row each) in simulations ``ids``."""
         ix = self.index
-        ids = np.asarray(ids, dtype=int)
-        self.batch.reset(ids, stage=mujoco.mjtStage.mjSTAGE_NONE)
+        ids = np.asarray(ids, dtype=np.int32)
+        # No Batch.reset: every state field the model uses (qpos, qvel, act, ctrl,
+        # xfrc_applied) is written below and forward() recomputes the rest; reset cost ~4 ms a
+        # call, about a tenth of a 1024-env step.
         for f in fields(spec):
             value = getattr(spec, f.name)
             if isinstance(value, DomainSample):

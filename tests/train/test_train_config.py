@@ -39,10 +39,13 @@ def test_reward_stages_accumulate_by_update():
     at_1100 = config.reward_at(1100)
     assert at_1100.distance_linear == -0.5  # still in force
     assert at_1100.touchdown_tilt_low == pytest.approx(math.radians(55.0))
+    at_1500 = config.reward_at(1500)
+    assert at_1500.touchdown_bonus == 10.0
+    assert at_1500.touchdown_tilt_low == pytest.approx(math.radians(60.0))
     last = config.reward_at(10_000)
-    assert last.touchdown_bonus == 10.0
-    assert last.touchdown_tilt_low == pytest.approx(math.radians(60.0))
-    assert last.touchdown_speed_bad == 0.8
+    assert last.touchdown_bonus == 16.0
+    assert last.touchdown_tilt_high == pytest.approx(math.radians(77.0))
+    assert last.touchdown_speed_bad == 0.8  # from the stage before
     none = config_from_dict({"stages": []})
     assert none.reward_at(10_000) == none.reward
     custom = config_from_dict({"stages": [{"at_update": 5, "reward": {"tilt": 0.8}}]})

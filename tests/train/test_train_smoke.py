@@ -19,7 +19,7 @@ from atmo_deploy.vehicle import load_vehicle, save_vehicle
 
 VEHICLE = load_vehicle(None)
 RANGES = default_ranges(VEHICLE)
-ITERATIONS = 50
+ITERATIONS = 100
 SMOKE = {
     "env": {"num_envs": 256, "nthread": 2},
     "ppo": {"horizon": 16},
