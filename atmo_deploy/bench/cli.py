@@ -172,9 +172,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="mujoco (default) or hil: a subset through atmo-hil + atmo-deploy")
     run.add_argument("--subset", type=int, default=4,
                      help="with --backend hil: number of pushes flown (spread over the grid)")
-    run.add_argument("--hil-speed", type=float, default=2.0,
+    run.add_argument("--hil-speed", type=float, default=1.0,
                      help="with --backend hil: emulator speed-up (vehicle s per wall s; the "
-                          "controller must keep up: 2 leaves the MPC room on 2 cores)")
+                          "controller and the estimate stream must keep up on a loaded machine)")
     run.add_argument("--vehicle", help="vehicle.yaml (default: ATMO defaults)")
     run.add_argument("--workers", type=int, help="local processes for model-based controllers")
     run.add_argument("--ray", metavar="ADDRESS",
