@@ -183,3 +183,14 @@ def test_dry_run_runs_the_policy_on_live_telemetry_without_arming(tmp_path, mode
     log = read_flight_log(truth)
     assert not any(m["kind"] == "armed" for _, m in log.messages(TOPICS.events))
     assert not log.has(TOPICS.actuator_motors_in)
+
+
+def test_lands_at_an_offset_goal_given_in_enu(tmp_path):
+    code, report, stdout = _fly(tmp_path, *RELAXED, "--goal", "0.5,-0.3")
+    assert code == 0, stdout
+    _assert_landed(report, stdout)
+    # independent of the runtime's own conversion: the logged NED odometry at the end is
+    # 0.5 m east (ENU x = NED y) and 0.3 m south (ENU y = NED x) of the take-off point
+    north, east, _ = read_flight_log(tmp_path / "flight.mcap").arrays(
+        TOPICS.vehicle_odometry, "position")[-1]
+    assert np.hypot(east - 0.5, north + 0.3) <= 0.4
