@@ -182,7 +182,7 @@ class RunConfig:
 
     max_env_steps: int = 100_000_000
     """Stop after this many environment steps."""
-    max_wall_time_s: float = 4200.0
+    max_wall_time_s: float = 4900.0
     """Stop after this wall time (s; the shipped run's budget on the shared 2-core machine)."""
     eval_interval_s: float = 90.0
     """Deterministic evaluation every this many seconds of training (time-to-quality curve)."""
@@ -217,6 +217,8 @@ DEFAULT_STAGES: tuple[RewardStage, ...] = (
                        "touchdown_speed_good": 0.4, "touchdown_speed_bad": 0.8}),
     RewardStage(1750, {"touchdown_bonus": 16.0, "touchdown_tilt_low": math.radians(55.0),
                        "touchdown_tilt_high": math.radians(77.0)}),
+    RewardStage(2200, {"touchdown_speed_good": 0.5, "touchdown_speed_bad": 0.9}),
+    RewardStage(2700, {"touchdown_speed_good": 0.55, "touchdown_speed_bad": 1.0}),
 )
 
 

@@ -62,12 +62,18 @@ class TrainResult:
     curve: list[dict[str, Any]] = field(default_factory=list)
 
 
+QUALITY_BAR = {"success_rate": 0.95, "touchdown_tilt_deg_mean": 65.0, "touchdown_speed_mean": 0.6}
+
+
 def quality_score(summary: dict[str, Any]) -> float:
-    """One number to pick the best policy: success rate times the shortfall of touchdown tilt
-    (below 65 deg) and touchdown speed (above 0.6 m/s), each capped at 1."""
+    """One number to pick the best policy: the worst of success / 0.95, tilt / 65 deg and
+    0.6 m/s / speed (the quality bar; >= 1 meets all three, larger is more margin)."""
     tilt = summary["touchdown_tilt_deg_mean"] or 0.0
     speed = summary["touchdown_speed_mean"] or 10.0
-    return summary["success_rate"] * min(1.0, tilt / 65.0) * min(1.0, 0.6 / max(speed, 1e-6))
+    bar = QUALITY_BAR
+    return min(summary["success_rate"] / bar["success_rate"],
+               tilt / bar["touchdown_tilt_deg_mean"],
+               bar["touchdown_speed_mean"] / max(speed, 1e-6))
 
 
 class _EpisodeStats:
@@ -119,6 +125,7 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
         saved = torch.load(checkpoint, weights_only=False, map_location=device)
         alg.load(saved["alg"], None, strict=True)
         state.update(saved["state"])
+        _rescore(state)
     batch_steps = env.num_envs * config.ppo.horizon
     run = config.run
     metrics_file = (out / "metrics.csv").open("a", newline="")
@@ -189,6 +196,21 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
     return _export_best(state, alg, vehicle, config, ranges, seed, out, randomization_source)
 
 
+def _rescore(state: dict[str, Any]) -> None:
+    """Score the curve of a resumed run with the current :func:`quality_score`; the best
+    policy keeps its row (``best_row``, or the row with the highest stored score)."""
+    curve = state["curve"]
+    if not curve:
+        return
+    best = state.get("best_row")
+    if best is None:
+        best = max(range(len(curve)), key=lambda i: curve[i]["score"])
+    for row in curve:
+        row["score"] = quality_score(row)
+    state["best_row"] = best
+    state["best_score"] = curve[best]["score"]
+
+
 def _evaluate_into(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: TrainConfig,
                    ranges: DomainRanges, seed: int, wall: float, out: Path,
                    randomization_source: str | None) -> None:
@@ -208,6 +230,7 @@ def _evaluate_into(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: Tr
                f"speed {summary['touchdown_speed_mean']}, score {score:.3f}")
     if score >= state["best_score"]:
         state["best_score"] = score
+        state["best_row"] = len(state["curve"]) - 1
         state["best_actor"] = {k: v.clone() for k, v in alg.get_policy().state_dict().items()}
         if state["iteration"] > 0:
             state["wall_s"] = wall

@@ -45,7 +45,9 @@ def test_reward_stages_accumulate_by_update():
     last = config.reward_at(10_000)
     assert last.touchdown_bonus == 16.0
     assert last.touchdown_tilt_high == pytest.approx(math.radians(77.0))
-    assert last.touchdown_speed_bad == 0.8  # from the stage before
+    assert last.touchdown_tilt_low == pytest.approx(math.radians(55.0))  # from the stage before
+    assert (last.touchdown_speed_good, last.touchdown_speed_bad) == (0.55, 1.0)
+    assert config.reward_at(2699).touchdown_speed_bad == 0.9
     none = config_from_dict({"stages": []})
     assert none.reward_at(10_000) == none.reward
     custom = config_from_dict({"stages": [{"at_update": 5, "reward": {"tilt": 0.8}}]})
