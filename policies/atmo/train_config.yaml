@@ -1,3 +1,4 @@
+# The shipped run's configuration (reward stages included); max_env_steps set to the steps it ran.
 env:
   num_envs: 512
   episode_length_s: 5.0
@@ -76,7 +77,7 @@ ppo:
   obs_normalization: true
   init_tilt_bias: 1.0
 run:
-  max_env_steps: 100000000
+  max_env_steps: 58032128
   max_wall_time_s: 4900
   eval_interval_s: 90
   eval_episodes: 256
