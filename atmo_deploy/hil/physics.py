@@ -67,6 +67,7 @@ class AirframePhysics:
         self.efficiency = np.ones(len(self._motors))
         self.applied_motors = np.zeros(len(self._motors))
         self.applied_tilt_rate = 0.0
+        self.applied_since_us = 0
         mujoco.mj_forward(self.model, self.data)
         self.sensors_now = self.data.sensordata.copy()
         self.sensors_before = self.sensors_now.copy()
@@ -86,7 +87,10 @@ class AirframePhysics:
         if self.time_us >= self._next_fault_us:
             self._apply_faults()
         data = self.data
-        self.applied_motors = np.clip(motor_commands, 0.0, 1.0)
+        motors = np.clip(motor_commands, 0.0, 1.0)
+        if not np.array_equal(motors, self.applied_motors):
+            self.applied_since_us = self.time_us
+        self.applied_motors = motors
         self.applied_tilt_rate = min(max(float(tilt_rate), -1.0), 1.0)
         data.ctrl[self._motors] = self.applied_motors
         data.ctrl[self.index.tilt_actuator] = self.applied_tilt_rate

@@ -193,8 +193,8 @@ class TelemetryBuilder:
         outputs = [0.0] * 32
         outputs[0:4] = [float(u) for u in physics.applied_motors]
         outputs[4] = physics.applied_tilt_rate
-        return self._mav.actuator_output_status_encode(physics.time_us - physics.dt_us,
-                                                       0x1F, outputs)
+        # Stamped when the outputs took these values, as PX4's actuator_motors.timestamp is.
+        return self._mav.actuator_output_status_encode(physics.applied_since_us, 0x1F, outputs)
 
     def _esc_status(self, emulator: Emulator) -> EscStatusMessage:
         rpm = [round(r) for r in emulator.physics.esc_rpm().tolist()]

@@ -97,8 +97,9 @@ def test_nominal_landing_of_the_shipped_policy(tmp_path):
     assert np.all(observations[0, 19:] == 0.0)  # reset history at the hand-over
     assert np.allclose(observations[1:, 19:24], actions[:-1], atol=1e-6)
     assert np.allclose(observations[2:, 24:29], actions[:-2], atol=1e-6)
-    # atmo-sysid identifies the emulator's motor time constant (0.15 s) and the estimate's
-    # latency (ODOMETRY stamps against their arrival on the runtime's vehicle clock) from it
+    # atmo-sysid identifies the emulator's motor time constant (0.15 s), its command latency
+    # (none by default: a command acts from the next physics step) and the estimate's latency
+    # (ODOMETRY stamps against their arrival on the runtime's vehicle clock) from it
     result = subprocess.run([sys.executable, "-m", "atmo_deploy.sysid.cli", "fit",
                              str(tmp_path / "flight.mcap"), "-o", str(tmp_path / "sysid"),
                              "--no-plots"], capture_output=True, text=True, timeout=120)
@@ -106,6 +107,8 @@ def test_nominal_landing_of_the_shipped_policy(tmp_path):
     fitted = json.loads((tmp_path / "sysid" / "sysid.json").read_text())["parameters"]
     assert fitted["T_m"]["value"] == pytest.approx(0.15, rel=0.15)
     assert 0.0 < fitted["observation_latency"]["value"] < 0.05
+    assert fitted["latency"]["value"] is not None, fitted["latency"]
+    assert 0.0 <= fitted["latency"]["value"] < 0.01
 
 
 def test_lands_with_10_percent_loss_and_10_ms_latency_both_ways(tmp_path):
