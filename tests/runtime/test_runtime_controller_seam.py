@@ -20,6 +20,7 @@ def test_mpc_flies_through_the_same_loop(tmp_path):
     assert report["controller"] == "mpc", result.stdout + result.stderr
     assert report["failsafe"] is None and report["landed_by"] == "controller", result.stdout
     assert report["touchdown_speed"] <= 1.0 and report["distance_to_goal"] <= 0.4
+    assert report["touchdown_tilt_deg"] >= 55.0  # issue 7's bar for the MPC (paper: 60 deg)
     log = read_flight_log(tmp_path / "f.mcap")
     sent = log.arrays(TOPICS.actuator_motors_in, "control")[:, :4]
     assert sent.std(axis=0).max() > 0.01  # the MPC's commands, not a constant stream
