@@ -21,12 +21,9 @@ from atmo_deploy.frames import quat_to_euler_zyx
 from atmo_deploy.hil.ekf import Estimate
 from atmo_deploy.hil.rotations import conjugate, cross, from_matrix, multiply, rotation_matrix
 from atmo_deploy.vehicle import (
-    ModelIndex,
     Vehicle,
-    composite_com,
+    allocation_matrix,
     composite_inertia,
-    rotor_axes,
-    set_tilt,
 )
 
 
@@ -63,27 +60,6 @@ class PositionSetpoint:
     acceleration_enu: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
-def allocation_matrix(model: mujoco.MjModel) -> np.ndarray:
-    """4x4 map from motor commands (PX4 order) to [thrust N along body z, moments N m about
-    the composite COM, body FLU], level base at tilt 0, from the model's rotor geometry."""
-    index = ModelIndex.of(model)
-    data = mujoco.MjData(model)
-    set_tilt(model, data, index, 0.0)
-    data.qpos[index.root_qpos.start + 3:index.root_qpos.stop] = (1.0, 0.0, 0.0, 0.0)
-    mujoco.mj_forward(model, data)
-    com = composite_com(model, data, index)
-    positions, axes = rotor_axes(data, index)
-    motors = list(index.motor_actuators)
-    gain = model.actuator_gainprm[motors, 0]
-    yaw_gear = model.actuator_gear[motors, 5]
-    columns = []
-    for i in range(len(motors)):
-        force = axes[i] * gain[i]
-        moment = np.cross(positions[i] - com, force) + axes[i] * gain[i] * yaw_gear[i]
-        columns.append(np.concatenate([[force[2]], moment]))
-    return np.array(columns).T
-
-
 def _triple_pole(pole: float, lag_s: float) -> tuple[float, float, float]:
     """Gains (K0 on angle, K1 on rate, K2 on produced effort) for (s + pole)^3 with a
     first-order actuator lag."""
@@ -105,7 +81,7 @@ class PositionController:
         self._mass = vehicle.total_mass
         self._gravity = vehicle.simulation.gravity
         self._lag = vehicle.rotors.time_constant
-        self._allocation = allocation_matrix(model)
+        self._allocation = allocation_matrix(model, 0.0)
         self._allocation_inv = np.linalg.inv(self._allocation)
         self._inertia = composite_inertia(model, 0.0)
         g = self._gains

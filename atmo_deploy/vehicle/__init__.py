@@ -9,6 +9,7 @@ from atmo_deploy.vehicle.mjcf import (
 )
 from atmo_deploy.vehicle.model import (
     ModelIndex,
+    allocation_matrix,
     composite_com,
     composite_inertia,
     load_model,
@@ -39,6 +40,7 @@ __all__ = [
     "TiltActuatorParameters",
     "Vehicle",
     "VehicleError",
+    "allocation_matrix",
     "build_mjcf",
     "composite_com",
     "composite_inertia",

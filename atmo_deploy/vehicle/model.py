@@ -157,11 +157,12 @@ def rotor_axes(data: mujoco.MjData, index: ModelIndex) -> tuple[np.ndarray, np.n
     return positions, axes
 
 
-def static_hover_trim(model: mujoco.MjModel, tilt_rad: float = 0.0) -> np.ndarray:
-    """Normalised motor commands (PX4 order) that balance weight and all three moments.
+def allocation_matrix(model: mujoco.MjModel, tilt_rad: float = 0.0) -> np.ndarray:
+    """4x4 map from normalised motor commands (PX4 order) to body wrench at ``tilt_rad``.
 
-    Solves force_z = m g and zero roll, pitch and yaw moment about the composite COM with the
-    base level at ``tilt_rad``. Raises ValueError when the trim leaves [0, 1].
+    Rows: force along body z (N) and moments about the composite COM (N m, body FLU), with the
+    base level; columns: motors 1..4. Built from the model's rotor sites and actuator gains, so
+    it includes efficiencies and the reaction torques.
     """
     index = ModelIndex.of(model)
     data = mujoco.MjData(model)
@@ -176,9 +177,17 @@ def static_hover_trim(model: mujoco.MjModel, tilt_rad: float = 0.0) -> np.ndarra
         force = axes[i] * gain[i]
         moment = np.cross(positions[i] - com, force) + axes[i] * gain[i] * yaw_gear[i]
         columns.append(np.concatenate([[force[2]], moment]))
-    matrix = np.array(columns).T  # rows: force z, moment x, y, z; columns: motors
+    return np.array(columns).T
+
+
+def static_hover_trim(model: mujoco.MjModel, tilt_rad: float = 0.0) -> np.ndarray:
+    """Normalised motor commands (PX4 order) that balance weight and all three moments.
+
+    Solves force_z = m g and zero roll, pitch and yaw moment about the composite COM with the
+    base level at ``tilt_rad``. Raises ValueError when the trim leaves [0, 1].
+    """
     weight = float(np.sum(model.body_mass)) * -model.opt.gravity[2]
-    trim = np.linalg.solve(matrix, np.array([weight, 0.0, 0.0, 0.0]))
+    trim = np.linalg.solve(allocation_matrix(model, tilt_rad), np.array([weight, 0.0, 0.0, 0.0]))
     if np.any(trim < 0.0) or np.any(trim > 1.0):
         raise ValueError(f"no hover trim within [0, 1] at tilt {tilt_rad:.3f} rad: {trim}")
     return trim

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 from atmo_deploy.hil.link_faults import FaultyChannel
-from atmo_deploy.hil.position_controller import allocation_matrix
 from atmo_deploy.hil.px4_modes import FlightMode, mode_from_command
 from atmo_deploy.hil.px4_params import (
     MAV_PARAM_TYPE_INT32,
@@ -20,7 +19,7 @@ from atmo_deploy.hil.px4_params import (
 )
 from atmo_deploy.hil.scenario import LinkFaults, ScenarioError, scenario_from_dict
 from atmo_deploy.hil.sensors import Imu, ImuNoise
-from atmo_deploy.vehicle import load_model, load_vehicle, static_hover_trim
+from atmo_deploy.vehicle import allocation_matrix, load_model, load_vehicle, static_hover_trim
 
 
 def test_custom_modes_match_px4_table():
@@ -53,7 +52,7 @@ def test_allocation_reproduces_the_foundation_hover_trim():
     vehicle = load_vehicle(None)
     model = load_model(vehicle)
     weight = vehicle.total_mass * vehicle.simulation.gravity
-    commands = np.linalg.solve(allocation_matrix(model), [weight, 0.0, 0.0, 0.0])
+    commands = np.linalg.solve(allocation_matrix(model, 0.0), [weight, 0.0, 0.0, 0.0])
     np.testing.assert_allclose(commands, static_hover_trim(model, 0.0), atol=1e-9)
 
 

@@ -9,34 +9,14 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import mujoco
 import numpy as np
 
 from atmo_deploy.control import Command, VehicleState
-from atmo_deploy.vehicle import ModelIndex, Vehicle, load_model, set_tilt
-from atmo_deploy.vehicle.model import composite_com, rotor_axes
+from atmo_deploy.vehicle import Vehicle, allocation_matrix, load_model
 
 REPO = Path(__file__).resolve().parents[2]
 POLICY_DIR = REPO / "policies" / "atmo"
 GRAVITY = 9.81
-
-
-def allocation_matrix(model: mujoco.MjModel, tilt_rad: float) -> np.ndarray:
-    """Rows (body z force N, moments x y z N m about the COM, FLU) x motor columns at tilt."""
-    index = ModelIndex.of(model)
-    data = mujoco.MjData(model)
-    set_tilt(model, data, index, tilt_rad)
-    mujoco.mj_forward(model, data)
-    com = composite_com(model, data, index)
-    positions, axes = rotor_axes(data, index)
-    gain = model.actuator_gainprm[list(index.motor_actuators), 0]
-    yaw_gear = model.actuator_gear[list(index.motor_actuators), 5]
-    columns = []
-    for i in range(4):
-        force = axes[i] * gain[i]
-        moment = np.cross(positions[i] - com, force) + axes[i] * gain[i] * yaw_gear[i]
-        columns.append(np.concatenate([[force[2]], moment]))
-    return np.array(columns).T
 
 
 class LandingPD:
