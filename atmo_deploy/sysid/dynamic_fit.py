@@ -5,7 +5,7 @@ signal is regressed linearly on the lagged command basis (plus an offset), so on
 and the time constant(s) are searched: a coarse delay scan at the nominal T, a bounded search
 over log T, then Nelder-Mead on (delay, log T) or (delay, log T_rise, log T_fall).
 
-Intervals: moving-block bootstrap over whole blocks (steps or time windows), each replicate
+Intervals: circular block bootstrap over whole blocks (steps or time windows), each replicate
 solved by one Gauss-Newton step from the full-data optimum with the Jacobian of all
 parameters (the linearised bootstrap; exact for a locally linear model, fast because only
 per-block sums of J^T J and J^T r are resampled). Fixed seed.

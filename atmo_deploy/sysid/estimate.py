@@ -86,7 +86,11 @@ def percentile_interval(samples: np.ndarray, estimate: float | None = None,
 def bootstrap_rows(n_rows: int, statistic: Callable[[np.ndarray], np.ndarray],
                    block: int = 1, replicates: int = BOOTSTRAP_REPLICATES,
                    seed: int = BOOTSTRAP_SEED) -> np.ndarray:
-    """Moving-block bootstrap: ``statistic(indices)`` on resampled row indices.
+    """Circular block bootstrap: ``statistic(indices)`` on resampled row indices.
+
+    Blocks wrap around the end of the series, so every row is drawn equally often (a plain
+    moving-block bootstrap under-samples both ends and biases the interval of a statistic
+    that drifts along the log).
 
     Args:
         n_rows: number of rows.
@@ -103,8 +107,8 @@ def bootstrap_rows(n_rows: int, statistic: Callable[[np.ndarray], np.ndarray],
     n_blocks = int(np.ceil(n_rows / block))
     out = []
     for _ in range(replicates):
-        starts = rng.integers(0, n_rows - block + 1, size=n_blocks)
-        indices = (starts[:, None] + np.arange(block)).ravel()[:n_rows]
+        starts = rng.integers(0, n_rows, size=n_blocks)
+        indices = ((starts[:, None] + np.arange(block)) % n_rows).ravel()[:n_rows]
         out.append(np.atleast_1d(statistic(indices)))
     return np.asarray(out)
 
