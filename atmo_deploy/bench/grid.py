@@ -16,6 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from atmo_deploy.errors import AtmoError
+from atmo_deploy.vehicle import Vehicle
 
 PUSH_START_S = 0.5
 PUSH_DURATION_S = 0.1
@@ -46,6 +47,11 @@ class PushGrid:
     def forces_body(self, thrust_coefficient: float) -> np.ndarray:
         """Push force vectors (N, body FLU frame, z = 0), shape (size, 3)."""
         return push_forces_body(*self.pushes(), thrust_coefficient)
+
+
+def push_unit_n(vehicle: Vehicle) -> float:
+    """The push unit c_T (N): the mean nominal rotor thrust at full command."""
+    return float(np.mean(vehicle.rotors.thrust_coefficient))
 
 
 def push_forces_body(angles_deg: np.ndarray, magnitudes_ct: np.ndarray,

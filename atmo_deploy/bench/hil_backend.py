@@ -29,6 +29,7 @@ from atmo_deploy.bench.grid import (
     PUSH_START_S,
     condition_efficiency,
     push_forces_body,
+    push_unit_n,
 )
 from atmo_deploy.bench.results import ResultRow
 from atmo_deploy.bench.runners import BenchConditions, Pushes
@@ -85,8 +86,7 @@ def run_hil(args: argparse.Namespace, controllers: list[str], conditions: list[s
     vehicle = load_vehicle(args.vehicle)
     angles, magnitudes = pushes
     indices = range(len(angles))
-    forces = push_forces_body(angles, magnitudes,
-                              float(np.mean(vehicle.rotors.thrust_coefficient)))
+    forces = push_forces_body(angles, magnitudes, push_unit_n(vehicle))
     rows: list[ResultRow] = []
     handovers: dict[str, float] = {}
     started = time.perf_counter()

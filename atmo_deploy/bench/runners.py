@@ -26,6 +26,7 @@ from atmo_deploy.bench.grid import (
     PUSH_START_S,
     condition_efficiency,
     push_forces_body,
+    push_unit_n,
 )
 from atmo_deploy.bench.results import ResultRow
 from atmo_deploy.errors import AtmoError
@@ -86,7 +87,7 @@ def run_policy_grid(policy: str | Path, vehicle: Vehicle, pushes: Pushes, condit
         motor_time_constant=conditions.motor_time_constant_s,
         delay_steps=round(conditions.observation_delay_s / control_period),
         efficiency=condition_efficiency(condition),
-        push_force_flu=push_forces_body(*pushes, _thrust_coefficient(vehicle)),
+        push_force_flu=push_forces_body(*pushes, push_unit_n(vehicle)),
         push_start_s=np.full(n, PUSH_START_S), push_duration_s=np.full(n, PUSH_DURATION_S),
         position_enu=np.tile([0.0, 0.0, conditions.start_height_m], (n, 1)),
         quat_enu_flu=np.tile([1.0, 0.0, 0.0, 0.0], (n, 1)), tilt_rad=np.zeros(n),
@@ -98,11 +99,6 @@ def run_policy_grid(policy: str | Path, vehicle: Vehicle, pushes: Pushes, condit
                            episode_length_s=conditions.duration_s)
     result = evaluate(str(policy), vehicle, spec, env_config=env_config)
     return _rows(name, condition, seed, pushes, result.outcome)
-
-
-def _thrust_coefficient(vehicle: Vehicle) -> float:
-    """c_T used as the push unit (N): the mean nominal rotor thrust at full command."""
-    return float(np.mean(vehicle.rotors.thrust_coefficient))
 
 
 MODEL_BASED = ("mpc",)
@@ -194,7 +190,7 @@ def run_controller_grid(name: str, vehicle: Vehicle, pushes: Pushes, condition: 
                         progress: Callable[[int], None] = lambda _: None) -> list[ResultRow]:
     """All ``pushes`` for a model-based controller; one episode per push."""
     _check_model_based(name)
-    forces = push_forces_body(*pushes, _thrust_coefficient(vehicle))
+    forces = push_forces_body(*pushes, push_unit_n(vehicle))
     tasks = [_EpisodeTask(name, vehicle, tuple(float(v) for v in force), condition, conditions,
                           seed) for force in forces]
     if ray_address is not None:
