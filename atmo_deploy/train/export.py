@@ -10,6 +10,7 @@ with :func:`atmo_deploy.contract.map_action`. ``policy.json`` carries what a loa
 from __future__ import annotations
 
 import json
+import logging
 import warnings
 from pathlib import Path
 from typing import Any
@@ -20,6 +21,9 @@ from atmo_deploy import contract
 from atmo_deploy.policy import METADATA_FILE, ONNX_FILE, TORCHSCRIPT_FILE
 
 BUNDLE_SCHEMA = "atmo-policy/1"
+# torch's ONNX exporter logs a warning per torchvision operator it cannot register; the policy
+# uses none of them.
+ONNX_REGISTRATION_LOGGER = "torch.onnx._internal.exporter._registration"
 
 
 def bundle_metadata(control_period: float, tilt_rate_min: float, **extra: Any) -> dict[str, Any]:
@@ -51,14 +55,20 @@ def export_bundle(policy: torch.nn.Module, directory: str | Path, metadata: dict
     policy = policy.eval()
     example = torch.zeros(1, contract.OBS_SIZE)
     batch = torch.export.Dim("batch", min=1)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # TorchScript deprecation, torchvision-less ONNX notes
-        with torch.no_grad():
-            scripted = torch.jit.freeze(torch.jit.trace(policy, example))
-        scripted.save(str(out / TORCHSCRIPT_FILE))
-        torch.onnx.export(policy, (example,), str(out / ONNX_FILE), input_names=["obs"],
-                          output_names=["action"], dynamo=True, external_data=False,
-                          dynamic_shapes={"obs": {0: batch}}, verbose=False)
+    registration = logging.getLogger(ONNX_REGISTRATION_LOGGER)
+    level = registration.level
+    registration.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # TorchScript deprecation notes
+            with torch.no_grad():
+                scripted = torch.jit.freeze(torch.jit.trace(policy, example))
+            scripted.save(str(out / TORCHSCRIPT_FILE))
+            torch.onnx.export(policy, (example,), str(out / ONNX_FILE), input_names=["obs"],
+                              output_names=["action"], dynamo=True, external_data=False,
+                              dynamic_shapes=({0: batch},), verbose=False)
+    finally:
+        registration.setLevel(level)
     (out / METADATA_FILE).write_text(json.dumps(metadata, indent=2, default=_plain) + "\n")
     return out
 
