@@ -5,6 +5,7 @@
     atmo-train eval --policy DIR_OR_FILE [--episodes N] [--push/--no-push]
                [--randomize/--nominal] [--motor-time-constant S] [--delay-steps K]
                [--vehicle vehicle.yaml] [--seed S] [--edges] [--json]
+    atmo-train compare RUN_DIR [RUN_DIR ...] [--figure curves.png] [--json]
 """
 
 from __future__ import annotations
@@ -31,7 +32,8 @@ def _ranges(path: str | None, vehicle: Vehicle) -> DomainRanges:
 def _train(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="atmo-train", description="Train a morpho-transition policy (PPO, MuJoCo batch) "
-        "and export a policy bundle into OUT/policy. 'atmo-train eval --help' evaluates one.")
+        "and export a policy bundle into OUT/policy. 'atmo-train eval --help' evaluates one, "
+        "'atmo-train compare --help' compares runs.")
     parser.add_argument("--config", help="YAML overrides of the training config")
     parser.add_argument("--randomization", help="randomization.yaml from atmo-sysid "
                         "(default: the paper's ranges)")
@@ -129,10 +131,47 @@ def _eval(argv: list[str]) -> int:
     return 0
 
 
+def _compare(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="atmo-train compare", description="Compare finished runs (e.g. seeds of one "
+        "config): final evaluation, minutes to the quality bar, and their spread.")
+    parser.add_argument("runs", nargs="+", help="run directories (each with curve.csv and "
+                        "policy/policy.json)")
+    parser.add_argument("--figure", help="write the time-to-quality curves of all runs here "
+                        "(PNG)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+
+    from atmo_deploy.train.report import compare_runs
+
+    result = compare_runs(args.runs, args.figure)
+    if args.json:
+        print(json.dumps(result))
+        return 0
+    print(f"{'run':24s} {'seed':>4s} {'wall min':>8s} {'to bar min':>10s} {'success':>7s} "
+          f"{'tilt deg':>8s} {'speed m/s':>9s}")
+    for run in result["runs"]:
+        to_bar = "never" if run["minutes_to_bar"] is None else f"{run['minutes_to_bar']:.1f}"
+        print(f"{Path(run['run']).name:24s} {run['seed']:4d} {run['wall_s'] / 60:8.1f} "
+              f"{to_bar:>10s} {run['success_rate']:7.3f} {run['touchdown_tilt_deg_mean']:8.1f} "
+              f"{run['touchdown_speed_mean']:9.2f}")
+    for key, values in result["spread"].items():
+        if key != "met":
+            print(f"{key:24s} median {values['median']:.3f}, min {values['min']:.3f}, "
+                  f"max {values['max']:.3f}")
+    met = result["spread"]["met"]
+    print(f"{met['met_bar']} of {met['runs']} runs met the quality bar in a periodic evaluation")
+    if args.figure:
+        print(f"figure: {args.figure}")
+    return 0
+
+
 def _main(argv: list[str] | None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "eval":
         return _eval(args[1:])
+    if args and args[0] == "compare":
+        return _compare(args[1:])
     return _train(args)
 
 

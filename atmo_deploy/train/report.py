@@ -1,40 +1,69 @@
-"""The time-to-quality figure of a run: deterministic success and touchdown tilt against wall
-time, from ``curve.csv`` (one or more runs, e.g. several seeds)."""
+"""Reading runs back: the time-to-quality figure (deterministic success and touchdown tilt
+against wall time, from ``curve.csv``) and the comparison of several runs (e.g. seeds) that
+``atmo-train compare`` prints."""
 
 from __future__ import annotations
 
 import csv
+import json
+import statistics
+from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import matplotlib
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
+from atmo_deploy.errors import AtmoError
+
+QUALITY_BAR = {"success_rate": 0.95, "touchdown_tilt_deg_mean": 65.0, "touchdown_speed_mean": 0.6}
+
+
+def quality_score(summary: dict[str, Any]) -> float:
+    """One number to pick the best policy: the worst of success / 0.95, tilt / 65 deg and
+    0.6 m/s / speed (the quality bar; >= 1 meets all three, larger is more margin)."""
+    tilt = summary["touchdown_tilt_deg_mean"] or 0.0
+    speed = summary["touchdown_speed_mean"] or 10.0
+    bar = QUALITY_BAR
+    return min(summary["success_rate"] / bar["success_rate"],
+               tilt / bar["touchdown_tilt_deg_mean"],
+               bar["touchdown_speed_mean"] / max(speed, 1e-6))
+
+
+CURVE_FILE = "curve.csv"
+BUNDLE_METADATA = Path("policy") / "policy.json"
+
 
 def read_curve(path: str | Path) -> list[dict[str, float]]:
     """Rows of a ``curve.csv`` with numeric values (empty cells become NaN)."""
-    with Path(path).open() as f:
-        return [{k: float(v) if v not in ("", "None") else float("nan") for k, v in row.items()}
-                for row in csv.DictReader(f)]
+    try:
+        with Path(path).open() as f:
+            return [{k: float(v) if v not in ("", "None") else float("nan")
+                     for k, v in row.items()} for row in csv.DictReader(f)]
+    except (OSError, ValueError) as error:
+        raise AtmoError(f"cannot read the training curve {path}: {error}") from error
+
+
+PANELS = (  # (curve column, axis label, y limits, title)
+    ("success_rate", "deterministic success rate", (0.0, 1.02), "success (randomised, pushes)"),
+    ("touchdown_tilt_deg_mean", "mean touchdown tilt (deg)", (0.0, 90.0), "touchdown tilt"),
+    ("touchdown_speed_mean", "mean touchdown vertical speed (m/s)", (0.0, 2.0),
+     "touchdown speed"),
+)
 
 
 def plot_curves(curves: dict[str, list[dict[str, float]]], path: str | Path) -> Path:
-    """Write a PNG with success rate (left axis) and mean touchdown tilt (right axis) against
-    wall time (min), one line pair per named curve, the quality bar dashed."""
-    fig, (ax_s, ax_t) = plt.subplots(1, 2, figsize=(10, 3.8))
-    for name, rows in curves.items():
-        minutes = [r["wall_s"] / 60.0 for r in rows]
-        ax_s.plot(minutes, [r["success_rate"] for r in rows], marker="o", ms=3, label=name)
-        ax_t.plot(minutes, [r["touchdown_tilt_deg_mean"] for r in rows], marker="o", ms=3,
-                  label=name)
-    ax_s.axhline(0.95, ls="--", c="k", lw=0.8)
-    ax_t.axhline(65.0, ls="--", c="k", lw=0.8)
-    ax_s.set(xlabel="training wall time (min)", ylabel="deterministic success rate",
-             ylim=(0, 1.02), title="success (randomised, pushes)")
-    ax_t.set(xlabel="training wall time (min)", ylabel="mean touchdown tilt (deg)",
-             ylim=(0, 90), title="touchdown tilt")
-    for ax in (ax_s, ax_t):
+    """Write a PNG with success rate, mean touchdown tilt (deg) and mean touchdown vertical speed
+    (m/s) against wall time (min), one line per named curve and panel, the quality bar dashed."""
+    fig, axes = plt.subplots(1, len(PANELS), figsize=(14, 3.8))
+    for ax, (column, label, limits, title) in zip(axes, PANELS, strict=True):
+        for name, rows in curves.items():
+            ax.plot([r["wall_s"] / 60.0 for r in rows], [r[column] for r in rows], marker="o",
+                    ms=3, label=name)
+        ax.axhline(QUALITY_BAR[column], ls="--", c="k", lw=0.8)
+        ax.set(xlabel="training wall time (min)", ylabel=label, ylim=limits, title=title)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     fig.tight_layout()
@@ -42,3 +71,80 @@ def plot_curves(curves: dict[str, list[dict[str, float]]], path: str | Path) -> 
     fig.savefig(out, dpi=110)
     plt.close(fig)
     return out
+
+
+@dataclass(frozen=True)
+class RunSummary:
+    """One training run as ``atmo-train compare`` reports it.
+
+    Attributes:
+        run: the run directory.
+        seed: training seed.
+        wall_s: training wall time of the whole run (s).
+        env_steps: environment steps of the whole run.
+        minutes_to_bar: wall time (min) of the first periodic evaluation that met the quality
+            bar (None: never).
+        success_rate: success of the exported policy in its final evaluation (0..1).
+        touchdown_tilt_deg_mean: its mean touchdown tilt (deg).
+        touchdown_speed_mean: its mean touchdown vertical speed (m/s).
+        episodes: episodes of that final evaluation.
+    """
+
+    run: str
+    seed: int
+    wall_s: float
+    env_steps: int
+    minutes_to_bar: float | None
+    success_rate: float
+    touchdown_tilt_deg_mean: float
+    touchdown_speed_mean: float
+    episodes: int
+
+
+def summarize_run(run_dir: str | Path) -> RunSummary:
+    """Read ``curve.csv`` and the exported bundle's ``policy.json`` of one run directory."""
+    run = Path(run_dir)
+    meta_path = run / BUNDLE_METADATA
+    if not (run / CURVE_FILE).exists() or not meta_path.exists():
+        raise AtmoError(f"{run}: not a finished atmo-train run (needs {CURVE_FILE} and "
+                        f"{BUNDLE_METADATA})")
+    curve = read_curve(run / CURVE_FILE)
+    try:
+        meta = json.loads(meta_path.read_text())
+        training, evaluation = meta["training"], meta["evaluation"]
+        met = [row["wall_s"] for row in curve if row["score"] >= 1.0]
+        return RunSummary(
+            run=str(run), seed=int(training["seed"]), wall_s=float(training["wall_time_s"]),
+            env_steps=int(training["env_steps"]),
+            minutes_to_bar=met[0] / 60.0 if met else None,
+            success_rate=float(evaluation["success_rate"]),
+            touchdown_tilt_deg_mean=float(evaluation["touchdown_tilt_deg_mean"] or 0.0),
+            touchdown_speed_mean=float(evaluation["touchdown_speed_mean"] or float("nan")),
+            episodes=int(evaluation["episodes"]))
+    except (ValueError, KeyError, TypeError) as error:
+        raise AtmoError(f"{meta_path}: not a training bundle's metadata ({error})") from error
+
+
+def spread(runs: list[RunSummary]) -> dict[str, dict[str, float]]:
+    """Median, min and max over runs of success, touchdown tilt, touchdown speed and minutes to
+    the bar (runs that never met the bar are left out of the last; ``met`` counts them)."""
+    out: dict[str, dict[str, float]] = {}
+    for key in ("success_rate", "touchdown_tilt_deg_mean", "touchdown_speed_mean",
+                "minutes_to_bar"):
+        values = [getattr(r, key) for r in runs if getattr(r, key) is not None]
+        if values:
+            out[key] = {"median": statistics.median(values), "min": min(values),
+                        "max": max(values)}
+    out["met"] = {"runs": len(runs), "met_bar": sum(r.minutes_to_bar is not None for r in runs)}
+    return out
+
+
+def compare_runs(run_dirs: list[str | Path], figure: str | Path | None = None
+                 ) -> dict[str, Any]:
+    """Summaries of ``run_dirs``, their spread and (with ``figure``) one time-to-quality PNG
+    with a line per run."""
+    runs = [summarize_run(d) for d in run_dirs]
+    if figure is not None:
+        plot_curves({f"seed {r.seed} ({Path(r.run).name})": read_curve(Path(r.run) / CURVE_FILE)
+                     for r in runs}, figure)
+    return {"runs": [asdict(r) for r in runs], "spread": spread(runs)}

@@ -35,7 +35,7 @@ from atmo_deploy.train.env import AtmoEnv, Step
 from atmo_deploy.train.evaluate import EvalSpec, evaluate
 from atmo_deploy.train.export import bundle_metadata, export_bundle
 from atmo_deploy.train.ppo import DeterministicPolicy, RslVecEnv, build_ppo
-from atmo_deploy.train.report import plot_curves, read_curve
+from atmo_deploy.train.report import plot_curves, quality_score, read_curve
 from atmo_deploy.vehicle import Vehicle
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -60,20 +60,6 @@ class TrainResult:
     wall_s: float
     evaluation: dict[str, Any]
     curve: list[dict[str, Any]] = field(default_factory=list)
-
-
-QUALITY_BAR = {"success_rate": 0.95, "touchdown_tilt_deg_mean": 65.0, "touchdown_speed_mean": 0.6}
-
-
-def quality_score(summary: dict[str, Any]) -> float:
-    """One number to pick the best policy: the worst of success / 0.95, tilt / 65 deg and
-    0.6 m/s / speed (the quality bar; >= 1 meets all three, larger is more margin)."""
-    tilt = summary["touchdown_tilt_deg_mean"] or 0.0
-    speed = summary["touchdown_speed_mean"] or 10.0
-    bar = QUALITY_BAR
-    return min(summary["success_rate"] / bar["success_rate"],
-               tilt / bar["touchdown_tilt_deg_mean"],
-               bar["touchdown_speed_mean"] / max(speed, 1e-6))
 
 
 class _EpisodeStats:
@@ -226,8 +212,9 @@ def _evaluate_into(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: Tr
     state["curve"].append(row)
     _write_curve(state, seed, out)
     tqdm.write(f"eval @ {wall:7.1f} s, {state['env_steps']:>10d} steps: success "
-               f"{summary['success_rate']:.3f}, tilt {summary['touchdown_tilt_deg_mean']}, "
-               f"speed {summary['touchdown_speed_mean']}, score {score:.3f}")
+               f"{summary['success_rate']:.3f}, touchdown tilt "
+               f"{_figure(summary['touchdown_tilt_deg_mean'], '.1f')} deg, speed "
+               f"{_figure(summary['touchdown_speed_mean'], '.2f')} m/s, score {score:.3f}")
     if score >= state["best_score"]:
         state["best_score"] = score
         state["best_row"] = len(state["curve"]) - 1
@@ -236,6 +223,11 @@ def _evaluate_into(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: Tr
             state["wall_s"] = wall
             _write_bundle(policy, state, vehicle, config, ranges, seed, out,
                           randomization_source, spec, summary)
+
+
+def _figure(value: float | None, spec: str) -> str:
+    """``value`` formatted with ``spec``, or "-" when there is none (no touchdown yet)."""
+    return "-" if value is None else format(value, spec)
 
 
 def _write_curve(state: dict[str, Any], seed: int, out: Path) -> None:
@@ -257,11 +249,22 @@ def _write_bundle(policy: DeterministicPolicy, state: dict[str, Any], vehicle: V
                        **ranges.to_dict()},
         training={"env_steps": state["env_steps"], "iterations": state["iteration"],
                   "wall_time_s": round(state["wall_s"], 1), "seed": seed,
-                  "best_eval_score": state["best_score"], "config": config.to_dict()},
+                  "best_eval_score": state["best_score"], "selected": _selected(state),
+                  "config": config.to_dict()},
         evaluation={"episodes": spec.episodes, "push": spec.push, "randomize": spec.randomize,
                     "deterministic": True, "seed": spec.seed, **evaluation},
     )
     return export_bundle(policy, out / "policy", metadata)
+
+
+def _selected(state: dict[str, Any]) -> dict[str, Any] | None:
+    """Where in the run the exported network comes from: the best periodic evaluation's
+    wall time (s), env steps and PPO update."""
+    if state.get("best_row") is None:
+        return None
+    row = state["curve"][state["best_row"]]
+    return {"wall_s": row["wall_s"], "env_steps": row["env_steps"],
+            "iteration": row["iteration"]}
 
 
 def _export_best(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: TrainConfig,

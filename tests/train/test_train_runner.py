@@ -2,7 +2,8 @@
 
 import pytest
 
-from atmo_deploy.train.runner import _rescore, quality_score
+from atmo_deploy.train.report import quality_score
+from atmo_deploy.train.runner import _rescore
 
 
 def summary(success, tilt, speed):
