@@ -99,9 +99,9 @@ class RewardConfig:
     """dt * sum over contact blocks of |dF| * dt."""
     distance_xy: float = 0.30
     """dt * exp(-d_xy / 0.25)."""
-    distance_linear: float = 0.0
-    """Departure: dt * d_xy (m), so that landing off-centre keeps costing until the end (-0.5
-    from update 750 in the default stages)."""
+    distance_linear: float = -0.5
+    """Departure: dt * d_xy (m), so that landing off-centre keeps costing until the end (the
+    exp kernel above is flat beyond about 0.5 m)."""
     descending: float = 0.30
     """dt * exp(-(v_z + target)^2 / 0.25) before contact, dt after."""
     descent_speed: float = 0.5
@@ -121,20 +121,20 @@ class RewardConfig:
     """dt * wheel contact within the acceptance radius (0.4 m)."""
     gate_contact_on_touchdown_tilt: bool = True
     """Departure: scale the contact term by the touchdown-tilt gate, so landing early never pays."""
-    touchdown_bonus: float = 8.0
+    touchdown_bonus: float = 16.0
     """Departure: one-shot bonus at the first wheel contact within the acceptance radius, times
     the tilt gate and the speed gate."""
     touchdown_centering: float = 0.5
     """Fraction of the bonus lost at the edge of the acceptance radius (linear in distance)."""
     no_touchdown: float = -2.0
     """Departure: penalty when the episode times out before any wheel contact (no dt)."""
-    touchdown_tilt_low: float = math.radians(50.0)
+    touchdown_tilt_low: float = math.radians(45.0)
     """Tilt gate: 0 at or below this touchdown tilt (rad)."""
-    touchdown_tilt_high: float = math.radians(80.0)
+    touchdown_tilt_high: float = math.radians(77.0)
     """Tilt gate: 1 at or above this touchdown tilt (rad)."""
-    touchdown_speed_good: float = 0.4
+    touchdown_speed_good: float = 0.55
     """Speed gate: 1 at or below this touchdown vertical speed (m/s)."""
-    touchdown_speed_bad: float = 0.9
+    touchdown_speed_bad: float = 1.0
     """Speed gate: 0 at or above this touchdown vertical speed (m/s)."""
 
 
@@ -182,9 +182,9 @@ class RunConfig:
 
     max_env_steps: int = 100_000_000
     """Stop after this many environment steps."""
-    max_wall_time_s: float = 4900.0
-    """Stop after this wall time (s; the shipped run's budget on the shared 2-core machine)."""
-    eval_interval_s: float = 90.0
+    max_wall_time_s: float = 900.0
+    """Stop after this wall time (s; the 15-minute target on a 2-core CPU)."""
+    eval_interval_s: float = 60.0
     """Deterministic evaluation every this many seconds of training (time-to-quality curve)."""
     eval_episodes: int = 256
     """Episodes of each periodic evaluation (randomised, with pushes)."""
@@ -204,24 +204,6 @@ class RewardStage:
     reward: dict[str, Any]
 
 
-# The schedule of the shipped run (a hand-made curriculum, see docs/training.md): first learn to
-# land at all, then pull landings to the centre, then raise the touchdown-tilt requirement while
-# keeping the landing soft.
-DEFAULT_STAGES: tuple[RewardStage, ...] = (
-    RewardStage(750, {"distance_linear": -0.5}),
-    RewardStage(1050, {"touchdown_tilt_low": math.radians(55.0),
-                       "touchdown_tilt_high": math.radians(75.0),
-                       "touchdown_speed_good": 0.5, "touchdown_speed_bad": 1.0}),
-    RewardStage(1450, {"touchdown_bonus": 10.0, "touchdown_tilt_low": math.radians(60.0),
-                       "touchdown_tilt_high": math.radians(72.0),
-                       "touchdown_speed_good": 0.4, "touchdown_speed_bad": 0.8}),
-    RewardStage(1750, {"touchdown_bonus": 16.0, "touchdown_tilt_low": math.radians(55.0),
-                       "touchdown_tilt_high": math.radians(77.0)}),
-    RewardStage(2200, {"touchdown_speed_good": 0.5, "touchdown_speed_bad": 0.9}),
-    RewardStage(2700, {"touchdown_speed_good": 0.55, "touchdown_speed_bad": 1.0}),
-)
-
-
 @dataclass
 class TrainConfig:
     """The whole training configuration."""
@@ -230,8 +212,8 @@ class TrainConfig:
     reward: RewardConfig = field(default_factory=RewardConfig)
     ppo: PPOConfig = field(default_factory=PPOConfig)
     run: RunConfig = field(default_factory=RunConfig)
-    stages: tuple[RewardStage, ...] = DEFAULT_STAGES
-    """Reward overrides that start at given PPO updates (``stages: []`` in YAML: none)."""
+    stages: tuple[RewardStage, ...] = ()
+    """Reward overrides that start at given PPO updates (a curriculum; none by default)."""
 
     def reward_at(self, update: int) -> RewardConfig:
         """The reward configuration in force at PPO update ``update``."""

@@ -30,24 +30,18 @@ def test_overrides_and_their_validation():
 
 
 def test_reward_stages_accumulate_by_update():
-    config = TrainConfig()
+    assert TrainConfig().stages == ()  # the default configuration has no curriculum
+    config = config_from_dict({"stages": [
+        {"at_update": 100, "reward": {"touchdown_bonus": 20.0}},
+        {"at_update": 50, "reward": {"touchdown_tilt_low": math.radians(55.0)}}]})
     assert config.reward_at(0) == config.reward
-    assert config.reward_at(749).distance_linear == 0.0
-    at_800 = config.reward_at(800)
-    assert at_800.distance_linear == -0.5
-    assert at_800.touchdown_tilt_low == config.reward.touchdown_tilt_low
-    at_1100 = config.reward_at(1100)
-    assert at_1100.distance_linear == -0.5  # still in force
-    assert at_1100.touchdown_tilt_low == pytest.approx(math.radians(55.0))
-    at_1500 = config.reward_at(1500)
-    assert at_1500.touchdown_bonus == 10.0
-    assert at_1500.touchdown_tilt_low == pytest.approx(math.radians(60.0))
+    assert config.reward_at(49) == config.reward
+    at_50 = config.reward_at(50)  # stages apply in update order, whatever the list order
+    assert at_50.touchdown_tilt_low == pytest.approx(math.radians(55.0))
+    assert at_50.touchdown_bonus == config.reward.touchdown_bonus
     last = config.reward_at(10_000)
-    assert last.touchdown_bonus == 16.0
-    assert last.touchdown_tilt_high == pytest.approx(math.radians(77.0))
-    assert last.touchdown_tilt_low == pytest.approx(math.radians(55.0))  # from the stage before
-    assert (last.touchdown_speed_good, last.touchdown_speed_bad) == (0.55, 1.0)
-    assert config.reward_at(2699).touchdown_speed_bad == 0.9
+    assert last.touchdown_bonus == 20.0
+    assert last.touchdown_tilt_low == pytest.approx(math.radians(55.0))  # still in force
     none = config_from_dict({"stages": []})
     assert none.reward_at(10_000) == none.reward
     custom = config_from_dict({"stages": [{"at_update": 5, "reward": {"tilt": 0.8}}]})

@@ -99,9 +99,9 @@ def test_touchdown_gates_and_gated_contact():
 def test_compute_rewards_scales_and_names_every_term():
     x = inputs()
     total, terms = rewards.compute_rewards(x, CFG)
-    assert set(terms) == set(rewards.TERMS) - {"distance_linear"}  # scale 0 before its stage
+    assert set(terms) == set(rewards.TERMS)
     assert terms["died"][1] == pytest.approx(CFG.died)
     assert terms["touchdown_bonus"][0] == pytest.approx(CFG.touchdown_bonus * 0.25 * 0.6875)
     np.testing.assert_allclose(total, np.sum(list(terms.values()), axis=0))
     off = RewardConfig(touchdown_bonus=0.0)
-    assert "touchdown_bonus" not in rewards.compute_rewards(x, off)[1]
+    assert "touchdown_bonus" not in rewards.compute_rewards(x, off)[1]  # scale 0: not computed
