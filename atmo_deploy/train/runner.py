@@ -18,6 +18,7 @@ the exported bundle of the best evaluated policy in ``policy/``.
 from __future__ import annotations
 
 import csv
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -215,6 +216,7 @@ def _evaluate_into(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: Tr
                f"{summary['success_rate']:.3f}, touchdown tilt "
                f"{_figure(summary['touchdown_tilt_deg_mean'], '.1f')} deg, speed "
                f"{_figure(summary['touchdown_speed_mean'], '.2f')} m/s, score {score:.3f}")
+    sys.stdout.flush()  # a run logged to a file shows each evaluation when it happens
     if score >= state["best_score"]:
         state["best_score"] = score
         state["best_row"] = len(state["curve"]) - 1
