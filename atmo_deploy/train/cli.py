@@ -5,7 +5,7 @@
     atmo-train eval --policy DIR_OR_FILE [--episodes N] [--push/--no-push]
                [--randomize/--nominal] [--motor-time-constant S] [--delay-steps K]
                [--vehicle vehicle.yaml] [--seed S] [--edges] [--json]
-    atmo-train compare RUN_DIR [RUN_DIR ...] [--figure curves.png] [--json]
+    atmo-train compare RUN_DIR [RUN_DIR ...] [--figure curves.png] [--record-in BUNDLE] [--json]
 """
 
 from __future__ import annotations
@@ -139,12 +139,17 @@ def _compare(argv: list[str]) -> int:
                         "policy/policy.json)")
     parser.add_argument("--figure", help="write the time-to-quality curves of all runs here "
                         "(PNG)")
+    parser.add_argument("--record-in", metavar="BUNDLE",
+                        help="also store the comparison in BUNDLE/policy.json "
+                        "(training.seed_spread)")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
 
-    from atmo_deploy.train.report import compare_runs
+    from atmo_deploy.train.report import compare_runs, record_comparison
 
     result = compare_runs(args.runs, args.figure)
+    if args.record_in:
+        record_comparison(args.record_in, result)
     if args.json:
         print(json.dumps(result))
         return 0

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import os
 import statistics
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -148,3 +149,19 @@ def compare_runs(run_dirs: list[str | Path], figure: str | Path | None = None
         plot_curves({f"seed {r.seed} ({Path(r.run).name})": read_curve(Path(r.run) / CURVE_FILE)
                      for r in runs}, figure)
     return {"runs": [asdict(r) for r in runs], "spread": spread(runs)}
+
+
+def record_comparison(bundle_dir: str | Path, comparison: dict[str, Any]) -> Path:
+    """Write ``comparison`` (from :func:`compare_runs`) into the bundle's ``policy.json`` as
+    ``training.seed_spread``, so a shipped policy carries the spread of its configuration.
+    The file is replaced atomically."""
+    path = Path(bundle_dir) / "policy.json"
+    try:
+        meta = json.loads(path.read_text())
+        meta["training"]["seed_spread"] = comparison
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise AtmoError(f"{path}: not a training bundle's metadata ({error})") from error
+    partial = path.with_suffix(".json.partial")
+    partial.write_text(json.dumps(meta, indent=2) + "\n")
+    os.replace(partial, path)
+    return path

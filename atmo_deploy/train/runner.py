@@ -252,7 +252,7 @@ def _write_bundle(policy: DeterministicPolicy, state: dict[str, Any], vehicle: V
         training={"env_steps": state["env_steps"], "iterations": state["iteration"],
                   "wall_time_s": round(state["wall_s"], 1), "seed": seed,
                   "best_eval_score": state["best_score"], "selected": _selected(state),
-                  "config": config.to_dict()},
+                  "curve": state["curve"], "config": config.to_dict()},
         evaluation={"episodes": spec.episodes, "push": spec.push, "randomize": spec.randomize,
                     "deterministic": True, "seed": spec.seed, **evaluation},
     )

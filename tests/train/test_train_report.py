@@ -68,3 +68,16 @@ def test_compare_cli_prints_a_table_and_fails_clearly_on_a_bad_run(tmp_path, cap
     assert cli.main(["compare", str(run)]) == 2
     err = capsys.readouterr().err
     assert "not a training bundle's metadata" in err and len(err.strip().splitlines()) == 1
+
+
+def test_record_in_stores_the_comparison_in_the_bundle(tmp_path, capsys):
+    runs = [fake_run(tmp_path, f"seed{s}", s, [(0.0, 0.0, None, None), (60.0, 0.96, 66.0, 0.5)],
+                     (0.96, 66.0 + s, 0.5)) for s in range(3)]
+    bundle = runs[1] / "policy"
+    assert cli.main(["compare", *map(str, runs), "--record-in", str(bundle), "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    meta = json.loads((bundle / "policy.json").read_text())
+    assert meta["training"]["seed_spread"] == printed
+    assert meta["training"]["seed"] == 1  # the rest of the metadata is kept
+    assert printed["spread"]["touchdown_tilt_deg_mean"]["max"] == 68.0
+    assert not list(bundle.glob("*.partial"))

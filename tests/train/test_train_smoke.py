@@ -60,6 +60,9 @@ def test_smoke_training_learns_and_exports(tmp_path, capsys):
     assert meta["randomization"]["source"] == str(randomization)
     assert meta["randomization"]["motor_time_constant"]["low"] == 0.10
     assert meta["evaluation"]["episodes"] == 64
+    curve = meta["training"]["curve"]  # the time-to-quality curve travels with the bundle
+    assert [row["env_steps"] for row in curve] == [0, 256 * 16 * len(rows)]
+    assert meta["training"]["selected"]["env_steps"] in {row["env_steps"] for row in curve}
     capsys.readouterr()
     assert cli.main(["eval", "--policy", str(run / "policy"), "--episodes", "16", "--json",
                      "--no-push", "--nominal"]) == 0
