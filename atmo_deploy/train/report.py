@@ -146,8 +146,11 @@ def compare_runs(run_dirs: list[str | Path], figure: str | Path | None = None
     with a line per run."""
     runs = [summarize_run(d) for d in run_dirs]
     if figure is not None:
-        plot_curves({f"seed {r.seed} ({Path(r.run).name})": read_curve(Path(r.run) / CURVE_FILE)
-                     for r in runs}, figure)
+        distinct_seeds = len({r.seed for r in runs}) == len(runs)
+        labels = [f"seed {r.seed}" if distinct_seeds else f"{Path(r.run).name} (seed {r.seed})"
+                  for r in runs]
+        plot_curves({label: read_curve(Path(r.run) / CURVE_FILE)
+                     for label, r in zip(labels, runs, strict=True)}, figure)
     return {"runs": [asdict(r) for r in runs], "spread": spread(runs)}
 
 
