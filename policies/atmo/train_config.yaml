@@ -1,4 +1,3 @@
-# The shipped run's configuration (reward stages included); max_env_steps set to the steps it ran.
 env:
   num_envs: 512
   episode_length_s: 5.0
@@ -38,7 +37,7 @@ reward:
   died: -2.0
   impulse: -1.0
   distance_xy: 0.3
-  distance_linear: 0.0
+  distance_linear: -0.5
   descending: 0.3
   descent_speed: 0.5
   descent_slowdown: 1.0
@@ -48,13 +47,13 @@ reward:
   tilt_height_gate: false
   contact_in_acceptance: 0.4
   gate_contact_on_touchdown_tilt: true
-  touchdown_bonus: 8.0
+  touchdown_bonus: 16.0
   touchdown_centering: 0.5
   no_touchdown: -2.0
-  touchdown_tilt_low: 0.8726646259971648
-  touchdown_tilt_high: 1.3962634015954636
-  touchdown_speed_good: 0.4
-  touchdown_speed_bad: 0.9
+  touchdown_tilt_low: 0.7853981633974483
+  touchdown_tilt_high: 1.3439035240356338
+  touchdown_speed_good: 0.55
+  touchdown_speed_bad: 1.0
 ppo:
   horizon: 32
   num_epochs: 4
@@ -77,40 +76,11 @@ ppo:
   obs_normalization: true
   init_tilt_bias: 1.0
 run:
-  max_env_steps: 58032128
-  max_wall_time_s: 4900
-  eval_interval_s: 90
+  max_env_steps: 100000000
+  max_wall_time_s: 900.0
+  eval_interval_s: 60.0
   eval_episodes: 256
   final_eval_episodes: 1000
   checkpoint_interval: 50
   torch_threads: 2
-stages:
-- at_update: 750
-  reward:
-    distance_linear: -0.5
-- at_update: 1050
-  reward:
-    touchdown_tilt_low: 0.9599310885968813
-    touchdown_tilt_high: 1.3089969389957472
-    touchdown_speed_good: 0.5
-    touchdown_speed_bad: 1.0
-- at_update: 1450
-  reward:
-    touchdown_bonus: 10.0
-    touchdown_tilt_low: 1.0471975511965976
-    touchdown_tilt_high: 1.2566370614359172
-    touchdown_speed_good: 0.4
-    touchdown_speed_bad: 0.8
-- at_update: 1750
-  reward:
-    touchdown_bonus: 16.0
-    touchdown_tilt_low: 0.9599310885968813
-    touchdown_tilt_high: 1.3439035240356338
-- at_update: 2200
-  reward:
-    touchdown_speed_good: 0.5
-    touchdown_speed_bad: 0.9
-- at_update: 2700
-  reward:
-    touchdown_speed_good: 0.55
-    touchdown_speed_bad: 1.0
+stages: []
