@@ -175,6 +175,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--hil-speed", type=float, default=1.0,
                      help="with --backend hil: emulator speed-up (vehicle s per wall s; the "
                           "controller and the estimate stream must keep up on a loaded machine)")
+    run.add_argument("--hil-stale-limit-ms", type=float, default=100.0, metavar="MS",
+                     help="with --backend hil: the runtime's stale-estimate failsafe (ms of "
+                          "vehicle time; default 100, as atmo-deploy fly)")
     run.add_argument("--vehicle", help="vehicle.yaml (default: ATMO defaults)")
     run.add_argument("--workers", type=int, help="local processes for model-based controllers")
     run.add_argument("--ray", metavar="ADDRESS",

@@ -53,6 +53,7 @@ def _fly(args: argparse.Namespace, controller: str, scenario: dict, workdir: Pat
                "--controller", "rl" if controller not in ("mpc",) else "mpc",
                "--scenario", str(scenario_path), "--speed", str(args.hil_speed),
                "--takeoff-alt", str(BenchConditions().start_height_m),
+               "--stale-limit-ms", str(args.hil_stale_limit_ms),
                "--log", str(workdir / f"{name}.mcap"), "--report", str(report)]
     if controller != "mpc":
         command += ["--policy", str(args.policy)]
@@ -121,7 +122,8 @@ def run_hil(args: argparse.Namespace, controllers: list[str], conditions: list[s
                     bar.update(1)
     config = {"grid": args.grid, "backend": "hil",
               "pushes": [[float(a), float(m)] for a, m in zip(angles, magnitudes, strict=True)],
-              "speed": args.hil_speed, "handover_s": handovers, "policy": args.policy,
+              "speed": args.hil_speed, "stale_limit_ms": args.hil_stale_limit_ms,
+              "handover_s": handovers, "policy": args.policy,
               "vehicle": args.vehicle or "ATMO defaults",
               "wall_s": time.perf_counter() - started}
     return rows, config

@@ -111,8 +111,10 @@ def test_compare_needs_results(tmp_path):
 
 def test_hil_backend_flies_a_push_through_the_emulator_and_reports_the_gap(tmp_path):
     out = tmp_path / "hil"
+    # --hil-stale-limit-ms 300: as the other end-to-end flights, because this VM sometimes
+    # leaves a process unscheduled for about 100 ms (docs/runtime.md).
     result = _bench("disturbance", "--controller", "mpc", "--backend", "hil", "--grid", "2x2",
-                    "--subset", "1", "--quiet", "-o", str(out))
+                    "--subset", "1", "--hil-stale-limit-ms", "300", "--quiet", "-o", str(out))
     assert result.returncode == 0, result.stderr
     with (out / "results.csv").open() as handle:
         rows = list(csv.DictReader(handle))
@@ -120,10 +122,11 @@ def test_hil_backend_flies_a_push_through_the_emulator_and_reports_the_gap(tmp_p
     assert float(rows[0]["magnitude_cT"]) == pytest.approx(0.6)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["config"]["backend"] == "hil"
+    assert summary["config"]["stale_limit_ms"] == 300.0
     gap = summary["gap_hil_minus_mujoco"]
     assert len(gap["pushes"]) == 1
     # The smallest push: both paths land, and the emulated flight (EKF, MAVLink latency)
     # lands within 0.5 m/s and 0.3 m of the MuJoCo benchmark.
-    assert gap["success_agreement"] == 1.0
-    assert abs(gap["touchdown_speed_mean_abs"]) < 0.5
-    assert abs(gap["final_distance_mean_abs"]) < 0.3
+    assert gap["success_agreement"] == 1.0, (rows, gap)
+    assert abs(gap["touchdown_speed_mean_abs"]) < 0.5, gap
+    assert abs(gap["final_distance_mean_abs"]) < 0.3, gap
