@@ -18,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from atmo_deploy.errors import AtmoError
+from atmo_deploy.policy import METADATA_FILE
 
 QUALITY_BAR = {"success_rate": 0.95, "touchdown_tilt_deg_mean": 65.0, "touchdown_speed_mean": 0.6}
 
@@ -34,7 +35,10 @@ def quality_score(summary: dict[str, Any]) -> float:
 
 
 CURVE_FILE = "curve.csv"
-BUNDLE_METADATA = Path("policy") / "policy.json"
+"""A run's time-to-quality curve, inside the run directory."""
+BUNDLE_DIR = "policy"
+"""The exported bundle, inside the run directory."""
+BUNDLE_METADATA = Path(BUNDLE_DIR) / METADATA_FILE
 
 
 def read_curve(path: str | Path) -> list[dict[str, float]]:
@@ -158,7 +162,7 @@ def record_comparison(bundle_dir: str | Path, comparison: dict[str, Any]) -> Pat
     """Write ``comparison`` (from :func:`compare_runs`) into the bundle's ``policy.json`` as
     ``training.seed_spread``, so a shipped policy carries the spread of its configuration.
     The file is replaced atomically."""
-    path = Path(bundle_dir) / "policy.json"
+    path = Path(bundle_dir) / METADATA_FILE
     try:
         meta = json.loads(path.read_text())
         meta["training"]["seed_spread"] = comparison

@@ -36,7 +36,13 @@ from atmo_deploy.train.env import AtmoEnv, Step
 from atmo_deploy.train.evaluate import EvalSpec, evaluate
 from atmo_deploy.train.export import bundle_metadata, export_bundle
 from atmo_deploy.train.ppo import DeterministicPolicy, RslVecEnv, build_ppo
-from atmo_deploy.train.report import plot_curves, quality_score, read_curve
+from atmo_deploy.train.report import (
+    BUNDLE_DIR,
+    CURVE_FILE,
+    plot_curves,
+    quality_score,
+    read_curve,
+)
 from atmo_deploy.vehicle import Vehicle
 
 CHECKPOINT_FILE = "checkpoint.pt"
@@ -233,11 +239,12 @@ def _figure(value: float | None, spec: str) -> str:
 
 
 def _write_curve(state: dict[str, Any], seed: int, out: Path) -> None:
-    with (out / "curve.csv").open("w", newline="") as f:
+    with (out / CURVE_FILE).open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=list(CURVE_FIELDS))
         writer.writeheader()
         writer.writerows(state["curve"])
-    plot_curves({f"seed {seed}": read_curve(out / "curve.csv")}, out / "curve.png")
+    plot_curves({f"seed {seed}": read_curve(out / CURVE_FILE)},
+                (out / CURVE_FILE).with_suffix(".png"))
 
 
 def _write_bundle(policy: DeterministicPolicy, state: dict[str, Any], vehicle: Vehicle,
@@ -256,7 +263,7 @@ def _write_bundle(policy: DeterministicPolicy, state: dict[str, Any], vehicle: V
         evaluation={"episodes": spec.episodes, "push": spec.push, "randomize": spec.randomize,
                     "deterministic": True, "seed": spec.seed, **evaluation},
     )
-    return export_bundle(policy, out / "policy", metadata)
+    return export_bundle(policy, out / BUNDLE_DIR, metadata)
 
 
 def _selected(state: dict[str, Any]) -> dict[str, Any] | None:
