@@ -2,10 +2,10 @@
 and the loopback floor (a bare UDP echo between two processes, measured in the same run).
 
 Targets (issue fly): inference p50 <= 50 us with onnxruntime, tick p99 <= 1 ms. The tick is
-"state received -> command sent" (observation, inference, the link's send). One flight per
-link (MAVLink, uXRCE-DDS) in the same run, with the DDS tick p99 against the MAVLink one
-(issue 12: no worse), and the DDS publish -> receive latency on loopback. The machine is
-shared; figures are medians / p99 of this run.
+"state received -> command sent" (observation, inference, the link's send). Interleaved
+flights per link (MAVLink, uXRCE-DDS) in the same run, with the DDS tick p99 against the
+MAVLink one over the pooled ticks (issue 12: no worse), and the DDS publish -> receive
+latency on loopback. The machine is shared; figures are medians / p99 of this run.
 """
 
 from __future__ import annotations
@@ -136,57 +136,88 @@ def _isolated_tick_rows(directory: Path) -> list[dict]:
     return rows
 
 
-def _fly_report(directory: Path, link: str) -> dict | None:
+FLIGHT_PAIRS = int(os.environ.get("ATMO_BENCH_FLIGHT_PAIRS", "4"))
+"""Flights per link (MAVLink and DDS alternate, the first link of each pair alternating too):
+a p99 over one 150-tick flight is close to its worst tick, so the ticks of every landed
+flight of a link are pooled."""
+
+
+def _fly(directory: Path, link: str) -> tuple[dict, np.ndarray] | None:
+    """One ``fly --sim`` flight: its report and the tick times of its log (ms)."""
+    from atmo_deploy.flightlog import TOPICS, read_flight_log
     from atmo_deploy.px4.dds import loopback_environment
 
     with tempfile.TemporaryDirectory(prefix="atmo-bench-fly-") as tmp:
-        report_path = Path(tmp) / "report.json"
+        report_path, log_path = Path(tmp) / "report.json", Path(tmp) / "f.mcap"
         subprocess.run([sys.executable, "-m", "atmo_deploy.runtime.cli", "fly", "--sim",
                         "--link", link, "--speed", "1", "--policy",
-                        str(directory / "policy.onnx"), "--log", str(Path(tmp) / "f.mcap"),
+                        str(directory / "policy.onnx"), "--log", str(log_path),
                         "--report", str(report_path)],
                        capture_output=True, timeout=240, check=False,
                        env=loopback_environment())
-        return json.loads(report_path.read_text()) if report_path.is_file() else None
+        if not report_path.is_file():
+            return None
+        ticks = read_flight_log(log_path).arrays(TOPICS.loop_timing, "tick_ms")
+        return json.loads(report_path.read_text()), np.asarray(ticks, dtype=float)
 
 
 def _flight_rows(directory: Path, note: str) -> list[dict]:
-    """One flight per link against the emulator, in this run: the same policy, the same loop."""
+    """``FLIGHT_PAIRS`` flights per link against the emulator, interleaved in this run: the
+    same policy, the same loop; ticks pooled over the flights that landed."""
+    order = [("mavlink", "dds") if k % 2 == 0 else ("dds", "mavlink")
+             for k in range(FLIGHT_PAIRS)]
+    flights: dict[str, list[dict]] = {"mavlink": [], "dds": []}
+    ticks: dict[str, list[np.ndarray]] = {"mavlink": [], "dds": []}
+    for pair in order:
+        for link in pair:
+            flown = _fly(directory, link)
+            if flown is None:
+                flights[link].append({})
+                continue
+            report, tick_ms = flown
+            flights[link].append(report)
+            if report.get("success"):  # a flight cut short by a failsafe is not comparable
+                ticks[link].append(tick_ms)
     rows: list[dict] = []
     p99: dict[str, float] = {}
-    for link in ("mavlink", "dds"):
-        report = _fly_report(directory, link)
-        if report is None:
-            rows.append({"area": AREA, "metric": f"flight ({link})", "value": "no report",
-                         "unit": ""})
+    for link, reports in flights.items():
+        landed = [r for r in reports if r.get("success")]
+        rows.append({"area": AREA, "metric": f"flights landed ({link})",
+                     "value": f"{len(landed)}/{len(reports)}", "unit": "",
+                     "note": "; ".join(_landing(r) for r in reports)})
+        if not ticks[link]:
             continue
-        if report.get("success"):  # a flight cut short by a failsafe is not comparable
-            p99[link] = report["tick_ms_p99"]
-        flown = f"flight vs atmo-hil serve --speed 1, {report['ticks']} ticks; {note}"
-        rows += [{"area": AREA, "metric": f"tick p50 (in flight, {link})",
-                  "value": report["tick_ms_p50"], "unit": "ms", "note": flown},
-                 {"area": AREA, "metric": f"tick p99 (in flight, {link})",
-                  "value": report["tick_ms_p99"], "unit": "ms", "target": "<= 1",
-                  "note": "emulator and runtime share the 2 cores"},
+        pooled = np.concatenate(ticks[link])
+        p50, p99[link] = _percentiles(list(pooled))
+        flown = (f"{len(pooled)} ticks of {len(landed)} flights vs atmo-hil serve --speed 1; "
+                 f"{note}")
+        rows += [{"area": AREA, "metric": f"tick p50 (in flight, {link})", "value": p50,
+                  "unit": "ms", "note": flown},
+                 {"area": AREA, "metric": f"tick p99 (in flight, {link})", "value": p99[link],
+                  "unit": "ms", "target": "<= 1",
+                  "note": "emulator and runtime share the 2 cores; per flight "
+                  + ", ".join(f"{r['tick_ms_p99']:.2f}" for r in landed)},
                  {"area": AREA, "metric": f"inference p50 (in flight, {link})",
-                  "value": report["inference_us_p50"], "unit": "us", "target": "<= 50"},
+                  "value": float(np.median([r["inference_us_p50"] for r in landed])),
+                  "unit": "us", "target": "<= 50", "note": "median of the flights' p50"},
                  {"area": AREA, "metric": f"state age p50 (in flight, {link})",
-                  "value": report["state_age_ms_p50"], "unit": "ms",
-                  "note": "estimate stamp -> command sent, vehicle time"}]
-        if report.get("touchdown_tilt_deg") is not None:
-            rows.append({"area": AREA, "metric": f"flight landed ({link})",
-                         "value": str(report["success"]), "unit": "",
-                         "note": f"tilt {report['touchdown_tilt_deg']:.1f} deg, "
-                         f"{report['touchdown_speed']:.2f} m/s, "
-                         f"{report['distance_to_goal']:.2f} m"})
-        else:
-            rows.append({"area": AREA, "metric": f"flight landed ({link})", "value": "False",
-                         "unit": "", "note": f"failsafe: {report.get('failsafe')}"})
+                  "value": float(np.median([r["state_age_ms_p50"] for r in landed])),
+                  "unit": "ms", "note": "estimate stamp -> command sent, vehicle time; "
+                  "median of the flights' p50"}]
     if len(p99) == 2 and p99["mavlink"]:
         rows.append({"area": AREA, "metric": "tick p99 ratio dds / mavlink",
                      "value": p99["dds"] / p99["mavlink"], "unit": "x", "target": "<= 1",
-                     "note": "both flights landed, in this run"})
+                     "note": "pooled ticks of the landed flights, interleaved in this run"})
     return rows
+
+
+def _landing(report: dict) -> str:
+    if not report:
+        return "no report"
+    if report.get("touchdown_tilt_deg") is None:
+        return f"failsafe: {report.get('failsafe')}"
+    return (f"{report['touchdown_tilt_deg']:.1f} deg {report['touchdown_speed']:.2f} m/s "
+            f"{report['distance_to_goal']:.2f} m")
 
 
 _DDS_ECHO = """
