@@ -2,8 +2,10 @@
 (:class:`atmo_deploy.train.env.AtmoEnv`), evaluation (:mod:`atmo_deploy.train.evaluate`) and
 the policy benchmark (:mod:`atmo_deploy.bench.runners`, through the evaluator).
 
-A model is at most one *pulse* (a window per episode in which a force and a moment act) plus
-at most one *white* component (a fresh force and moment every control step). Both act on the
+A model is at most one *pulse* (a window per episode in which a force and a moment act), at
+most one *white* component (a fresh force and moment every control step) and at most one *bias*
+(a force and a moment drawn at the episode's start and held for the whole episode). All act on
+the
 base body at its COM, fixed in the body frame (FLU), and are held for whole 20 ms control
 steps: a pulse is on during a step when the step's start time lies in [t*, t* + T*).
 Force unit c_T (one rotor's nominal thrust at full command, 28.15 N for ATMO), moment unit
@@ -23,6 +25,12 @@ Named models (``EnvConfig.disturbance``; combine with ``+``, e.g. ``released-hea
 - ``white`` (atmo-robot.md 8, the released benchmark's "white" mode): every control step, each
   body component of F ~ U(-0.8 c_T, 0.8 c_T) (4 c_T x 0.2 = 22.5 N) and of
   M ~ U(-0.8 c_T c_M, 0.8 c_T c_M).
+- ``bias`` (ours, not in the paper or the released code: the hypothesis that a *persistent*
+  torque teaches the correction an asymmetric rotor needs, issue 14): per episode, each body
+  component of F ~ U(-0.05 c_T, 0.05 c_T) (1.4 N), of the roll and pitch moments
+  ~ U(-1.6 c_T c_M, 1.6 c_T c_M) (0.81 N m: one rotor 20 % off its share of the hover thrust
+  at ATMO's arm lengths) and of the yaw moment ~ U(-0.1 c_T c_M, 0.1 c_T c_M), held for the
+  whole episode: a centre-of-mass offset or trim error, not a per-rotor change.
 - ``none``: nothing.
 
 The released code redraws the push of *all* environments whenever *any* environment resets;
@@ -31,7 +39,7 @@ flag approximates as "every control step" (independent of the number of environm
 σ_M is 4 c_T c_M x 0.05 at both commits.
 
 Every model produces the benchmark's push grid as a special case: :meth:`DisturbanceModel.given`
-keeps the pulse, switches redraw and white noise off, and the episodes' pulses are then set
+keeps the pulse, switches redraw, white noise and bias off, and the episodes' pulses are then set
 explicitly (the grid's constant force from 0.5 s for 0.1 s), applied by the same
 :meth:`Disturbance.wrench_flu`. :func:`documented_statistics` gives each model's mean, σ and
 duty, which the tests measure on a batch of environments.
@@ -89,16 +97,28 @@ class White:
 
 
 @dataclass(frozen=True)
+class Bias:
+    """A constant wrench per episode, drawn when it starts: each body component of
+    F ~ U(-force_ct, force_ct) c_T, of the roll and pitch moments ~ U(-moment_ct_cm,
+    moment_ct_cm) c_T c_M and of the yaw moment ~ U(-yaw_moment_ct_cm, yaw_moment_ct_cm)."""
+
+    force_ct: float
+    moment_ct_cm: float
+    yaw_moment_ct_cm: float
+
+
+@dataclass(frozen=True)
 class DisturbanceModel:
-    """A named disturbance: an optional pulse plus optional white noise (summed)."""
+    """A named disturbance: an optional pulse, white noise and bias (summed)."""
 
     name: str
     pulse: Pulse | None = None
     white: White | None = None
+    bias: Bias | None = None
 
     def given(self) -> DisturbanceModel:
         """The special case of explicitly given pulses (the benchmark grid): the episodes'
-        pulse values are set by the caller, nothing is redrawn, no white noise."""
+        pulse values are set by the caller, nothing is redrawn, no white noise, no bias."""
         pulse = self.pulse or paper_pulse()
         return DisturbanceModel(f"{self.name} (given pulses)",
                                 dataclasses.replace(pulse, redraw=False), None)
@@ -115,21 +135,24 @@ RELEASED_2DB3E793 = Pulse(start_max_s=4.0, duration_max_s=1.0, force_ct=0.2, mom
 RELEASED_HEAD = Pulse(start_max_s=2.5, duration_max_s=0.2, force_ct=2.0, moment_ct_cm=0.2,
                       law="gaussian-sign", shared=True, redraw=True)
 WHITE = White(force_ct=0.8, moment_ct_cm=0.8)
-MODELS = ("paper", "released-2db3e793", "released-head", "white", "none")
+BIAS = Bias(force_ct=0.05, moment_ct_cm=1.6, yaw_moment_ct_cm=0.1)
+MODELS = ("paper", "released-2db3e793", "released-head", "white", "bias", "none")
 
 
 def parse_model(name: str, paper: Pulse | None = None) -> DisturbanceModel:
     """The model ``name`` (names of :data:`MODELS` joined by ``+``); ``paper`` is the pulse the
     name ``paper`` stands for (default :func:`paper_pulse`). AtmoError for unknown names or for
-    two pulses or two white components."""
+    two pulses, two white components or two biases."""
     pulse: Pulse | None = None
     white: White | None = None
+    bias: Bias | None = None
     for part in (p.strip() for p in name.split("+")):
         if part not in MODELS:
             raise AtmoError(f"unknown disturbance model {part!r} in {name!r}; known: "
                             f"{', '.join(MODELS)} (combine with +)")
         component = {"paper": paper or paper_pulse(), "released-2db3e793": RELEASED_2DB3E793,
-                     "released-head": RELEASED_HEAD, "white": WHITE, "none": None}[part]
+                     "released-head": RELEASED_HEAD, "white": WHITE, "bias": BIAS,
+                     "none": None}[part]
         if isinstance(component, Pulse):
             if pulse is not None:
                 raise AtmoError(f"disturbance {name!r}: at most one pulse model (paper, "
@@ -139,7 +162,11 @@ def parse_model(name: str, paper: Pulse | None = None) -> DisturbanceModel:
             if white is not None:
                 raise AtmoError(f"disturbance {name!r}: white given twice")
             white = component
-    return DisturbanceModel(name, pulse, white)
+        elif isinstance(component, Bias):
+            if bias is not None:
+                raise AtmoError(f"disturbance {name!r}: bias given twice")
+            bias = component
+    return DisturbanceModel(name, pulse, white, bias)
 
 
 @dataclass
@@ -185,6 +212,9 @@ class Disturbance:
         self.pulses = Pulses(np.zeros((n, 3)), np.zeros((n, 3)), np.zeros(n), np.zeros(n))
         self.white_force_flu = np.zeros((n, 3))
         self.white_moment_flu = np.zeros((n, 3))
+        self.bias_force_flu = np.zeros((n, 3))
+        self.bias_moment_flu = np.zeros((n, 3))
+        self._bias_due = np.zeros(n, dtype=bool)
 
     # ------------------------------------------------------------------------ scales
 
@@ -192,15 +222,17 @@ class Disturbance:
     def force_scale_n(self) -> float:
         """Characteristic force (N): the pulse's scale, else the white amplitude (critic
         normalisation)."""
-        scale = (self.model.pulse.force_ct if self.model.pulse else
-                 self.model.white.force_ct if self.model.white else 0.0)
+        model = self.model
+        scale = (model.pulse.force_ct if model.pulse else model.white.force_ct if model.white
+                 else model.bias.force_ct if model.bias else 0.0)
         return self._force_n(scale)
 
     @property
     def moment_scale_nm(self) -> float:
         """Characteristic moment (N m), as :attr:`force_scale_n`."""
-        scale = (self.model.pulse.moment_ct_cm if self.model.pulse else
-                 self.model.white.moment_ct_cm if self.model.white else 0.0)
+        model = self.model
+        scale = (model.pulse.moment_ct_cm if model.pulse else model.white.moment_ct_cm
+                 if model.white else model.bias.moment_ct_cm if model.bias else 0.0)
         return self._moment_nm(scale)
 
     def _force_n(self, scale_ct: float) -> float:
@@ -242,6 +274,7 @@ class Disturbance:
             getattr(self.pulses, f.name)[ids] = getattr(pulses, f.name)
         self.white_force_flu[ids] = 0.0
         self.white_moment_flu[ids] = 0.0
+        self._bias_due[ids] = self.model.bias is not None  # drawn at the episode's first step
 
     # ------------------------------------------------------------------------ steps
 
@@ -269,19 +302,38 @@ class Disturbance:
                 w.moment_ct_cm)
             force = force + self.white_force_flu
             moment = moment + self.white_moment_flu
+        if model.bias is not None:
+            self._draw_bias(rng)
+            force = force + self.bias_force_flu
+            moment = moment + self.bias_moment_flu
         return force, moment
+
+    def _draw_bias(self, rng: np.random.Generator) -> None:
+        """The bias of the episodes that started since the last step (N, N m, body FLU)."""
+        due = np.flatnonzero(self._bias_due)
+        if due.size == 0:
+            return
+        bias = self.model.bias
+        scale = np.array([bias.moment_ct_cm, bias.moment_ct_cm, bias.yaw_moment_ct_cm])
+        self.bias_force_flu[due] = rng.uniform(-1.0, 1.0, (due.size, 3)) * self._force_n(
+            bias.force_ct)
+        self.bias_moment_flu[due] = rng.uniform(-1.0, 1.0, (due.size, 3)) * self._moment_nm(
+            1.0) * scale
+        self._bias_due[due] = False
 
     def privileged(self, ids: np.ndarray, time_s: np.ndarray) -> np.ndarray:
         """(n, 9) critic values for environments ``ids`` at episode time ``time_s`` (n,): the
-        pulse's current force and moment plus the last white draw over their scales, t*/episode,
-        T*/T*_max, and whether the pulse is on."""
+        pulse's current force and moment plus the last white draw and the bias over their
+        scales, t*/episode, T*/T*_max, and whether the pulse is on."""
         p = self.pulses
         start, duration = p.start_s[ids], p.duration_s[ids]
         active = (time_s >= start) & (time_s < start + duration)
         duration_max = self.model.pulse.duration_max_s if self.model.pulse else 0.0
         return np.column_stack([
-            (p.force_flu[ids] + self.white_force_flu[ids]) / max(self.force_scale_n, 1e-9),
-            (p.moment_flu[ids] + self.white_moment_flu[ids]) / max(self.moment_scale_nm, 1e-9),
+            (p.force_flu[ids] + self.white_force_flu[ids]
+             + self.bias_force_flu[ids]) / max(self.force_scale_n, 1e-9),
+            (p.moment_flu[ids] + self.white_moment_flu[ids]
+             + self.bias_moment_flu[ids]) / max(self.moment_scale_nm, 1e-9),
             start / self.episode_length_s,
             duration / max(duration_max, 1e-9),
             active,
@@ -295,15 +347,18 @@ def documented_statistics(model: DisturbanceModel, thrust_coefficient_n: float,
 
     - ``duty``: fraction of control steps with a non-zero force;
     - ``force_mean_n``: mean of each force component (N; 0 for every model here);
-    - ``force_sigma_n`` / ``moment_sigma_nm``: σ of each body component over the steps where
-      it acts (N, N m);
+    - ``force_sigma_n``: σ of each body force component over the steps where a force acts (N);
+    - ``moment_sigma_nm`` / ``yaw_moment_sigma_nm``: the same for the roll and pitch moments
+      and for the yaw moment (N m; equal unless the model has a bias);
     - ``pulse_duty``: fraction of steps inside the pulse window.
 
     The pulse window must fit in the episode (t*_max + T*_max <= episode length)."""
-    pulse, white = model.pulse, model.white
+    pulse, white, bias = model.pulse, model.white, model.bias
     force_unit_n = thrust_coefficient_n
     moment_unit_nm = thrust_coefficient_n * moment_coefficient_m
     pulse_duty = pulse.duration_max_s / 2.0 / episode_length_s if pulse else 0.0
+    always = white is not None or bias is not None
+    pulse_weight = pulse_duty if always else 1.0  # the pulse's share of the acting steps
 
     def pulse_var(scale: float) -> float:
         if pulse is None:
@@ -311,14 +366,20 @@ def documented_statistics(model: DisturbanceModel, thrust_coefficient_n: float,
         # uniform: E[F_x^2] = E|F|^2 / 3 = scale^2 / 9; gaussian-sign: F_x = +-s.
         return scale ** 2 / 9.0 if pulse.law == "uniform" else scale ** 2
 
-    force_pulse = pulse_var(pulse.force_ct * force_unit_n) if pulse else 0.0
-    moment_pulse = pulse_var(pulse.moment_ct_cm * moment_unit_nm) if pulse else 0.0
-    if white is None:
-        return {"duty": pulse_duty, "pulse_duty": pulse_duty, "force_mean_n": 0.0,
-                "force_sigma_n": math.sqrt(force_pulse),
-                "moment_sigma_nm": math.sqrt(moment_pulse)}
-    force_white = (white.force_ct * force_unit_n) ** 2 / 3.0
-    moment_white = (white.moment_ct_cm * moment_unit_nm) ** 2 / 3.0
-    return {"duty": 1.0, "pulse_duty": pulse_duty, "force_mean_n": 0.0,
-            "force_sigma_n": math.sqrt(force_white + pulse_duty * force_pulse),
-            "moment_sigma_nm": math.sqrt(moment_white + pulse_duty * moment_pulse)}
+    def uniform_var(scale: float) -> float:  # U(-scale, scale)
+        return scale ** 2 / 3.0
+
+    force_var = pulse_weight * pulse_var(pulse.force_ct * force_unit_n) if pulse else 0.0
+    moment_var = pulse_weight * pulse_var(pulse.moment_ct_cm * moment_unit_nm) if pulse else 0.0
+    yaw_var = moment_var
+    if white is not None:
+        force_var += uniform_var(white.force_ct * force_unit_n)
+        moment_var += uniform_var(white.moment_ct_cm * moment_unit_nm)
+        yaw_var += uniform_var(white.moment_ct_cm * moment_unit_nm)
+    if bias is not None:
+        force_var += uniform_var(bias.force_ct * force_unit_n)
+        moment_var += uniform_var(bias.moment_ct_cm * moment_unit_nm)
+        yaw_var += uniform_var(bias.yaw_moment_ct_cm * moment_unit_nm)
+    return {"duty": 1.0 if always else pulse_duty, "pulse_duty": pulse_duty,
+            "force_mean_n": 0.0, "force_sigma_n": math.sqrt(force_var),
+            "moment_sigma_nm": math.sqrt(moment_var), "yaw_moment_sigma_nm": math.sqrt(yaw_var)}

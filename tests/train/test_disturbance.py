@@ -26,7 +26,7 @@ C_T, C_M = 28.15, 0.018  # N, m (atmo-robot.md section 4)
 DT, LENGTH = 0.02, 5.0
 STEPS = round(LENGTH / DT)
 CANDIDATES = ("paper", "released-2db3e793", "released-head", "white", "released-head+white",
-              "paper+white")
+              "paper+white", "bias", "paper+bias")
 
 
 def run_episodes(model, envs, episodes, seed=0):
@@ -47,15 +47,21 @@ def run_episodes(model, envs, episodes, seed=0):
 def test_each_model_applies_its_documented_mean_sigma_and_duty(name):
     model = parse_model(name)
     expected = documented_statistics(model, C_T, C_M, LENGTH)
-    force, moment = run_episodes(model, envs=2048, episodes=3)
+    envs, episodes = 2048, 3
+    force, moment = run_episodes(model, envs=envs, episodes=episodes)
     on = np.linalg.norm(force, axis=2) > 0
     assert on.mean() == pytest.approx(expected["duty"], rel=0.05)
     sigma = force[on].std(axis=0)  # per body component, over the steps where it acts
     np.testing.assert_allclose(sigma, expected["force_sigma_n"], rtol=0.08)
-    np.testing.assert_allclose(moment[on].std(axis=0), expected["moment_sigma_nm"], rtol=0.08)
+    moment_sigma = moment[on].std(axis=0)
+    np.testing.assert_allclose(moment_sigma[:2], expected["moment_sigma_nm"], rtol=0.08)
+    np.testing.assert_allclose(moment_sigma[2], expected["yaw_moment_sigma_nm"], rtol=0.08)
     # Zero mean: within 4 standard errors of the mean of the active samples (shared scalars
     # of the released models make their samples correlated within a step: one per step).
-    independent = on.sum() if model.pulse is None or not model.pulse.shared else on.shape[0]
+    # A bias is one draw per episode and environment.
+    independent = (on.sum() if model.pulse is None or not model.pulse.shared else on.shape[0])
+    if model.bias is not None:
+        independent = envs * episodes
     bound = 4 * expected["force_sigma_n"] / math.sqrt(independent)
     assert np.all(np.abs(force[on].mean(axis=0) - expected["force_mean_n"]) < bound)
 
@@ -88,6 +94,18 @@ def test_released_pushes_are_redrawn_every_step_with_one_scalar_for_all_envs():
     env = int(np.argmax(on.sum(axis=0)))
     assert on[:, env].sum() > 1
     assert np.ptp(paper[on[:, env], env], axis=0).max() == 0.0
+
+
+def test_a_bias_is_held_for_the_whole_episode_and_redrawn_at_the_next():
+    force, moment = run_episodes(parse_model("bias"), envs=64, episodes=2)
+    first, second = force[:STEPS], force[STEPS:]
+    assert np.ptp(first, axis=0).max() == 0.0 and np.ptp(second, axis=0).max() == 0.0
+    assert np.all(first[0] != second[0])
+    assert np.ptp(moment[:STEPS], axis=0).max() == 0.0
+    roll_pitch = 1.6 * C_T * C_M  # 0.81 N m: the documented bound
+    assert np.abs(moment[:, :, :2]).max() <= roll_pitch
+    assert np.abs(moment[:, :, :2]).max() > 0.9 * roll_pitch
+    assert np.abs(moment[:, :, 2]).max() <= 0.1 * C_T * C_M
 
 
 @pytest.mark.parametrize("name", MODELS)
