@@ -25,7 +25,7 @@ from typing import Union
 
 import numpy as np
 
-from atmo_deploy.px4.commands import CommandId, CommandResult
+from atmo_deploy.px4.commands import FORCE_DISARM, CommandId, CommandResult
 from atmo_deploy.px4.modes import FlightMode, LandedState
 
 __all__ = [
@@ -223,20 +223,27 @@ class VehicleLink(ABC):
         setpoint follows until the next :meth:`send_actuators`."""
 
     @abstractmethod
+    def _command(self, command: CommandId, *params: float) -> CommandId:
+        """Send PX4 vehicle command ``command`` with up to seven float ``params`` (the rest
+        0), the link's own way (COMMAND_LONG, VehicleCommand); returns ``command``."""
+
     def arm(self) -> CommandId:
         """Ask the vehicle to arm."""
+        return self._command(CommandId.COMPONENT_ARM_DISARM, 1.0)
 
-    @abstractmethod
     def disarm(self, force: bool = False) -> CommandId:
         """Ask the vehicle to disarm (``force``: even when it thinks it is flying)."""
+        return self._command(CommandId.COMPONENT_ARM_DISARM, 0.0,
+                             FORCE_DISARM if force else 0.0)
 
     @abstractmethod
     def take_off(self, height_m: float) -> CommandId:
         """Take off in the vehicle's own mode to ``height_m`` above home (m), then hold."""
 
-    @abstractmethod
     def set_mode(self, mode: FlightMode) -> CommandId:
-        """Ask for a PX4 flight mode."""
+        """Ask for a PX4 flight mode: DO_SET_MODE (custom-mode flag, main mode, sub mode),
+        (1, 6) for Offboard."""
+        return self._command(CommandId.DO_SET_MODE, *mode.set_mode_params)
 
     @abstractmethod
     def land(self) -> CommandId:
@@ -251,9 +258,12 @@ class VehicleLink(ABC):
         """The vehicle's own tilt channel (the emulator's): tilt rate as a fraction of the rate
         limit in [-1, 1] (+ = to drive), computed from the state of ``time_us`` (µs)."""
 
-    @abstractmethod
+    #: the latest reading of the vehicle's own tilt channel (set by the link's receiver)
+    _tilt: TiltFeedback | None = None
+
     def tilt_feedback(self) -> TiltFeedback | None:
         """The latest tilt angle the vehicle reported on its own tilt channel, or None."""
+        return self._tilt
 
     def rejected_messages(self) -> dict[str, int]:
         """Incoming traffic the link dropped (not from its vehicle, badly signed, ...), by

@@ -32,7 +32,7 @@ import numpy as np
 from atmo_deploy.errors import AtmoError
 from atmo_deploy.frames import quat_to_matrix
 from atmo_deploy.px4 import topics as px4_topics
-from atmo_deploy.px4.commands import FORCE_DISARM, CommandId
+from atmo_deploy.px4.commands import CommandId
 from atmo_deploy.px4.dds import (
     DdsNode,
     fixed_size,
@@ -291,16 +291,6 @@ class DdsLink(VehicleLink):
     def send_tilt_rate(self, time_us: int, rate: float) -> None:
         self._tilt_writer.write_fields({"rate": float(rate)})
 
-    def tilt_feedback(self) -> TiltFeedback | None:
-        return self._tilt
-
-    def arm(self) -> CommandId:
-        return self._command(CommandId.COMPONENT_ARM_DISARM, 1.0)
-
-    def disarm(self, force: bool = False) -> CommandId:
-        return self._command(CommandId.COMPONENT_ARM_DISARM, 0.0,
-                             FORCE_DISARM if force else 0.0)
-
     def take_off(self, height_m: float) -> CommandId:
         """NAV_TAKEOFF with param7 = the AMSL altitude ``height_m`` above the vehicle (from
         VehicleLocalPosition ref_alt and z; NaN, i.e. PX4's MIS_TAKEOFF_ALT, when unknown)."""
@@ -308,10 +298,6 @@ class DdsLink(VehicleLink):
         if self._ref_alt is not None and self._z_ned is not None:
             altitude = self._ref_alt - self._z_ned + float(height_m)
         return self._command(CommandId.NAV_TAKEOFF, _NAN, 0.0, 0.0, _NAN, _NAN, _NAN, altitude)
-
-    def set_mode(self, mode: FlightMode) -> CommandId:
-        """DO_SET_MODE (1, main, sub): (1, 6) for Offboard."""
-        return self._command(CommandId.DO_SET_MODE, *mode.set_mode_params)
 
     def land(self) -> CommandId:
         """NAV_LAND where the vehicle is (position and altitude NaN)."""

@@ -33,7 +33,7 @@ from pymavlink import mavutil
 
 from atmo_deploy.errors import AtmoError
 from atmo_deploy.frames import quat_to_matrix
-from atmo_deploy.px4.commands import FORCE_DISARM, CommandId
+from atmo_deploy.px4.commands import CommandId
 from atmo_deploy.px4.modes import FlightMode, LandedState
 from atmo_deploy.runtime.links import (
     LINKS,
@@ -339,16 +339,6 @@ class MavlinkLink(VehicleLink):
         """Kept for controls[4] of the next :meth:`send_actuators` (same message)."""
         self._tilt_rate = float(rate)
 
-    def tilt_feedback(self) -> TiltFeedback | None:
-        return self._tilt
-
-    def arm(self) -> CommandId:
-        return self._command(CommandId.COMPONENT_ARM_DISARM, 1.0)
-
-    def disarm(self, force: bool = False) -> CommandId:
-        return self._command(CommandId.COMPONENT_ARM_DISARM, 0.0,
-                             FORCE_DISARM if force else 0.0)
-
     def take_off(self, height_m: float) -> CommandId:
         """PARAM_SET MIS_TAKEOFF_ALT, then MAV_CMD_NAV_TAKEOFF with all params NaN (as
         MAVSDK): PX4 climbs to ``MIS_TAKEOFF_ALT`` above home, then holds. Both leave in this
@@ -356,10 +346,6 @@ class MavlinkLink(VehicleLink):
         self._conn.mav.param_set_send(self._target, AUTOPILOT_COMPONENT, b"MIS_TAKEOFF_ALT",
                                       float(height_m), mavutil.mavlink.MAV_PARAM_TYPE_REAL32)
         return self._command(CommandId.NAV_TAKEOFF, *(float("nan"),) * 7)
-
-    def set_mode(self, mode: FlightMode) -> CommandId:
-        """MAV_CMD_DO_SET_MODE (custom-mode flag, main mode, sub mode)."""
-        return self._command(CommandId.DO_SET_MODE, *mode.set_mode_params)
 
     def land(self) -> CommandId:
         """Land in place: DO_SET_MODE AUTO.LAND (what a ground station sends)."""
