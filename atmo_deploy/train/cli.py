@@ -85,8 +85,8 @@ def _eval(argv: list[str]) -> int:
                         help="random pushes (the --disturbance model)")
     parser.add_argument("--disturbance", default="paper",
                         help="disturbance model of the random pushes: paper (default, the "
-                        "quality bar's), released-2db3e793, released-head, white, none, or a "
-                        "pulse+white (docs/training.md)")
+                        "quality bar's), released-2db3e793, released-head, white, bias, none, or "
+                        "a pulse joined to white and/or bias by + (docs/training.md)")
     parser.add_argument("--randomize", dest="randomize", action="store_true", default=True,
                         help="randomised c_T, c_M, T_m, tilt rate, latency (default)")
     parser.add_argument("--nominal", dest="randomize", action="store_false",

@@ -59,7 +59,8 @@ class EnvConfig:
     """Random disturbances on (off: no pushes unless an evaluation gives them explicitly)."""
     disturbance: str = "paper"
     """Disturbance model (:mod:`atmo_deploy.disturbance`): ``paper``, ``released-2db3e793``,
-    ``released-head``, ``white``, ``none``, or a pulse and ``white`` joined by ``+``."""
+    ``released-head``, ``white``, ``bias``, ``none``, or a pulse with ``white`` and/or
+    ``bias`` joined by ``+`` (``paper+bias``)."""
     push_time_fraction: float = 0.8
     """``paper`` push start uniform in [0, x * episode length] (paper)."""
     push_duration_max: float = 0.2
