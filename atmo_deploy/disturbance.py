@@ -139,10 +139,14 @@ BIAS = Bias(force_ct=0.05, moment_ct_cm=1.6, yaw_moment_ct_cm=0.1)
 MODELS = ("paper", "released-2db3e793", "released-head", "white", "bias", "none")
 
 
-def parse_model(name: str, paper: Pulse | None = None) -> DisturbanceModel:
+def parse_model(name: str, paper: Pulse | None = None, bias_scale: float = 1.0
+                ) -> DisturbanceModel:
     """The model ``name`` (names of :data:`MODELS` joined by ``+``); ``paper`` is the pulse the
-    name ``paper`` stands for (default :func:`paper_pulse`). AtmoError for unknown names or for
-    two pulses, two white components or two biases."""
+    name ``paper`` stands for (default :func:`paper_pulse`), ``bias_scale`` multiplies every
+    bound of :data:`BIAS`. AtmoError for unknown names or for two pulses, two white
+    components or two biases."""
+    bias_preset = Bias(BIAS.force_ct * bias_scale, BIAS.moment_ct_cm * bias_scale,
+                       BIAS.yaw_moment_ct_cm * bias_scale)
     pulse: Pulse | None = None
     white: White | None = None
     bias: Bias | None = None
@@ -151,7 +155,7 @@ def parse_model(name: str, paper: Pulse | None = None) -> DisturbanceModel:
             raise AtmoError(f"unknown disturbance model {part!r} in {name!r}; known: "
                             f"{', '.join(MODELS)} (combine with +)")
         component = {"paper": paper or paper_pulse(), "released-2db3e793": RELEASED_2DB3E793,
-                     "released-head": RELEASED_HEAD, "white": WHITE, "bias": BIAS,
+                     "released-head": RELEASED_HEAD, "white": WHITE, "bias": bias_preset,
                      "none": None}[part]
         if isinstance(component, Pulse):
             if pulse is not None:

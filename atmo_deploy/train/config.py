@@ -61,6 +61,8 @@ class EnvConfig:
     """Disturbance model (:mod:`atmo_deploy.disturbance`): ``paper``, ``released-2db3e793``,
     ``released-head``, ``white``, ``bias``, ``none``, or a pulse with ``white`` and/or
     ``bias`` joined by ``+`` (``paper+bias``)."""
+    bias_scale: float = 1.0
+    """Multiplies every bound of the ``bias`` model (1: up to 0.81 N m roll and pitch)."""
     push_time_fraction: float = 0.8
     """``paper`` push start uniform in [0, x * episode length] (paper)."""
     push_duration_max: float = 0.2

@@ -132,7 +132,7 @@ def disturbance_model(config: EnvConfig) -> DisturbanceModel:
     paper = paper_pulse(config.push_time_fraction * config.episode_length_s,
                         config.push_duration_max, config.push_force_scale,
                         config.push_moment_scale)
-    model = parse_model(config.disturbance, paper)
+    model = parse_model(config.disturbance, paper, config.bias_scale)
     return model if config.push else model.given()
 
 

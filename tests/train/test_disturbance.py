@@ -106,6 +106,8 @@ def test_a_bias_is_held_for_the_whole_episode_and_redrawn_at_the_next():
     assert np.abs(moment[:, :, :2]).max() <= roll_pitch
     assert np.abs(moment[:, :, :2]).max() > 0.9 * roll_pitch
     assert np.abs(moment[:, :, 2]).max() <= 0.1 * C_T * C_M
+    half = parse_model("paper+bias", bias_scale=0.5).bias
+    assert (half.force_ct, half.moment_ct_cm, half.yaw_moment_ct_cm) == (0.025, 0.8, 0.05)
 
 
 @pytest.mark.parametrize("name", MODELS)
