@@ -28,8 +28,8 @@ Named models (``EnvConfig.disturbance``; combine with ``+``, e.g. ``released-hea
 - ``bias`` (ours, not in the paper or the released code: the hypothesis that a *persistent*
   torque teaches the correction an asymmetric rotor needs, issue 14): per episode, each body
   component of F ~ U(-0.05 c_T, 0.05 c_T) (1.4 N), of the roll and pitch moments
-  ~ U(-1.6 c_T c_M, 1.6 c_T c_M) (0.81 N m: one rotor 20 % off its share of the hover thrust
-  at ATMO's arm lengths) and of the yaw moment ~ U(-0.1 c_T c_M, 0.1 c_T c_M), held for the
+  ~ U(-1.6 c_T c_M, 1.6 c_T c_M) (0.81 N m: what a 1.5 cm COM offset makes at ATMO's 54 N
+  weight) and of the yaw moment ~ U(-0.1 c_T c_M, 0.1 c_T c_M), held for the
   whole episode: a centre-of-mass offset or trim error, not a per-rotor change.
 - ``none``: nothing.
 

@@ -33,7 +33,6 @@ from atmo_deploy.frames import enu_to_ned, flu_to_frd, quat_enu_flu_to_ned_frd_o
 from atmo_deploy.hil.commander import ORIGIN_ALTITUDE_AMSL
 from atmo_deploy.px4 import topics as px4_topics
 from atmo_deploy.px4.commands import FORCE_DISARM, CommandId, CommandResult
-from atmo_deploy.px4.dds import DdsNode, qos_set, topic_zero
 from atmo_deploy.px4.modes import (
     ARMING_STATE_ARMED,
     ARMING_STATE_DISARMED,
@@ -86,6 +85,9 @@ class DdsServer:
     """Serves ``emulator`` on DDS; call :meth:`attach`, then it runs on every physics step."""
 
     def __init__(self, config: DdsServerConfig) -> None:
+        # cyclonedds loads with the DDS side only, not with every `atmo-hil serve` (0.2 s)
+        from atmo_deploy.px4.dds import DdsNode, qos_set, topic_zero
+
         self.config = config
         release, ns = px4_topics.check_release(config.release), config.namespace
         self.node = DdsNode(config.domain, config.config)

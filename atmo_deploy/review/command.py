@@ -12,14 +12,6 @@ import tempfile
 from pathlib import Path
 
 from atmo_deploy.errors import AtmoError
-from atmo_deploy.review.flight import load_flight
-from atmo_deploy.review.page import (
-    comparison_page,
-    fit_sysid,
-    flight_page,
-    replay_source,
-    write_page,
-)
 from atmo_deploy.vehicle import load_vehicle
 
 
@@ -49,6 +41,16 @@ def write_review(logs: list[Path], output: Path, video: Path | None = None,
     """Write the review page of ``logs`` (comparison when several) to ``output``;
     ``video_source`` says what ``video`` replays when it was rendered from another log;
     ``truth_log`` is overlaid on the (first) flight."""
+    # bokeh and the page code load here, not with `atmo-deploy` itself (0.45 s per start)
+    from atmo_deploy.review.flight import load_flight
+    from atmo_deploy.review.page import (
+        comparison_page,
+        fit_sysid,
+        flight_page,
+        replay_source,
+        write_page,
+    )
+
     if output.suffix.lower() not in (".html", ".htm"):
         raise AtmoError(f"the review page must be an .html file, got {output}")
     if video is not None and not video.is_file():

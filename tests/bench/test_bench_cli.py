@@ -115,9 +115,10 @@ def test_hil_backend_flies_a_push_through_the_emulator_and_reports_the_gap(tmp_p
     # --hil-stale-limit-ms 300: as the other end-to-end flights, because this VM sometimes
     # leaves a process unscheduled for about 100 ms (docs/runtime.md).
     # --ray: both flights (calibration, then the push), each an emulator + runtime pair, run as
-    # Ray tasks on the session's local instance (a HIL campaign in small).
+    # Ray tasks on the session's local instance (a HIL campaign in small); at twice real time.
     result = _bench("disturbance", "--controller", "mpc", "--backend", "hil", "--grid", "2x2",
-                    "--subset", "1", "--hil-stale-limit-ms", "300", "--ray", ray_address,
+                    "--subset", "1", "--hil-stale-limit-ms", "300", "--hil-speed", "2",
+                    "--ray", ray_address,
                     "--quiet", "-o", str(out))
     assert result.returncode == 0, result.stderr
     with (out / "results.csv").open() as handle:
