@@ -65,7 +65,7 @@ def _bundle() -> tuple[Path, str]:
     return directory, "untrained ATMO-size network (no shipped policy)"
 
 
-def _percentiles(samples: list[float]) -> tuple[float, float]:
+def _percentiles(samples: list[float] | np.ndarray) -> tuple[float, float]:
     return float(np.percentile(samples, 50)), float(np.percentile(samples, 99))
 
 
@@ -188,7 +188,7 @@ def _flight_rows(directory: Path, note: str) -> list[dict]:
         if not ticks[link]:
             continue
         pooled = np.concatenate(ticks[link])
-        p50, p99[link] = _percentiles(list(pooled))
+        p50, p99[link] = _percentiles(pooled)
         flown = (f"{len(pooled)} ticks of {len(landed)} flights vs atmo-hil serve --speed 1; "
                  f"{note}")
         rows += [{"area": AREA, "metric": f"tick p50 (in flight, {link})", "value": p50,
