@@ -9,8 +9,10 @@ Training figures (the default configuration: 512 environments, horizon 32, rsl_r
 training run of :func:`atmo_deploy.train.runner.ppo_iteration` (the training loop's body),
 its end-to-end env-steps/s next to the raw-stepping baseline at the same N measured in the
 same run (:func:`atmo_deploy.train.throughput.raw_step_rate`), and the PPO update's share of
-the wall time. Ratios and shares do not depend on the machine's speed; the issue's target
-for the update share is <= 20 %.
+the wall time; the same for the overlapped loop (``ppo.overlap_update``: the update on a
+second thread while the next rollout is collected, one torch and one MuJoCo thread), whose
+share counts only the update's time not hidden behind the collection. Ratios and shares do
+not depend on the machine's speed; the issue's target for the update share is <= 20 %.
 
 ``ATMO_BENCH_TRAIN_LEVERS=1`` also times the update-share levers of :data:`LEVERS` (config
 overrides; none of them is shown to keep the quality bar, so none is the default), and the
@@ -37,7 +39,7 @@ from atmo_deploy.train.config import (
 from atmo_deploy.train.domain import default_ranges
 from atmo_deploy.train.env import AtmoEnv
 from atmo_deploy.train.ppo import RslVecEnv, build_ppo
-from atmo_deploy.train.runner import collect_rollout, ppo_iteration
+from atmo_deploy.train.runner import OverlappedIterations, collect_rollout, ppo_iteration
 from atmo_deploy.train.throughput import raw_step_rate
 from atmo_deploy.vehicle import Vehicle, load_vehicle, static_hover_trim
 
@@ -46,6 +48,8 @@ STEPS = 40
 REPEATS = 3
 WARMUP_ITERATIONS = 2
 ITERATIONS = 6
+OVERLAPPED = {  # the update on a second thread while the next rollout is collected
+    "ppo": {"overlap_update": True}, "env": {"nthread": 1}, "run": {"torch_threads": 1}}
 LEVERS = {  # name -> TrainConfig overrides (sections as in a --config file)
     "2 epochs x 2 minibatches": {"ppo": {"num_epochs": 2}},
     "4 epochs x 1 minibatch": {"ppo": {"num_minibatches": 1}},
@@ -71,17 +75,23 @@ def training_rows(vehicle: Vehicle, config: TrainConfig, label: str) -> list[dic
     alg = build_ppo(venv, config.ppo)
     alg.train_mode()
     obs = venv.get_observations()
-    collect = update = 0.0
+    overlapped = OverlappedIterations(alg, venv, config.ppo) if config.ppo.overlap_update \
+        else None
+    collect = update = wait = 0.0
     for i in range(WARMUP_ITERATIONS + ITERATIONS):
-        it = ppo_iteration(alg, venv, obs, horizon)
+        it = overlapped(obs, horizon) if overlapped else ppo_iteration(alg, venv, obs, horizon)
         obs = it.obs
         if i >= WARMUP_ITERATIONS:
             collect += it.collect_s
             update += it.update_s
-    rate = ITERATIONS * n * horizon / (collect + update)
+            wait += it.wait_s
+    if overlapped:
+        overlapped.close()
+    rate = ITERATIONS * n * horizon / (collect + wait)
     ppo = config.ppo
     note = (f"{label}: N={n} x horizon {horizon}, {ppo.num_epochs} epochs x "
-            f"{ppo.num_minibatches} minibatches, {ITERATIONS} iterations")
+            f"{ppo.num_minibatches} minibatches, {ITERATIONS} iterations, "
+            f"{config.run.torch_threads} torch / {config.env.nthread} MuJoCo threads")
     return [
         {"area": "train", "metric": f"raw mujoco.batch env-steps/s (N={n}, baseline)",
          "value": baseline, "unit": "env-steps/s"},
@@ -90,9 +100,10 @@ def training_rows(vehicle: Vehicle, config: TrainConfig, label: str) -> list[dic
         {"area": "train", "metric": f"training / raw batch ({label})", "value": rate / baseline,
          "unit": "ratio"},
         {"area": "train", "metric": f"PPO update share of wall time ({label})",
-         "value": update / (collect + update), "unit": "fraction", "target": "<= 0.20",
-         "note": f"update {update / ITERATIONS:.3f} s, collection {collect / ITERATIONS:.3f} s "
-                 "per iteration"},
+         "value": wait / (collect + wait), "unit": "fraction", "target": "<= 0.20",
+         "note": f"update {update / ITERATIONS:.3f} s ({wait / ITERATIONS:.3f} s of it not "
+                 f"hidden behind collection), collection {collect / ITERATIONS:.3f} s per "
+                 "iteration"},
     ]
 
 
@@ -187,6 +198,7 @@ def run() -> list[dict]:
     collect_rate = _best_rate(collection, STEPS)
     note = f"N={NUM_ENVS}, {env.config.nthread} MuJoCo threads, 4 substeps per env step"
     training = training_rows(vehicle, TrainConfig(), "default config")
+    training += training_rows(vehicle, config_from_dict(OVERLAPPED), "overlapped update")
     if os.environ.get("ATMO_BENCH_TRAIN_LEVERS"):
         for name, overrides in LEVERS.items():
             training += training_rows(vehicle, config_from_dict(overrides), name)[1:]

@@ -178,7 +178,9 @@ def _compare(argv: list[str]) -> int:
               f"{run['touchdown_speed_mean']:9.2f}")
     for key, values in result["spread"].items():
         if key != "met":
-            print(f"{key:24s} median {values['median']:.3f}, min {values['min']:.3f}, "
+            median = ("- (half or more never met the bar)" if values["median"] is None
+                      else f"{values['median']:.3f}")
+            print(f"{key:24s} median {median}, min {values['min']:.3f}, "
                   f"max {values['max']:.3f}")
     met = result["spread"]["met"]
     print(f"{met['met_bar']} of {met['runs']} runs met the quality bar in a periodic evaluation")

@@ -183,6 +183,12 @@ class PPOConfig:
     """Running mean/std normalisation of actor and critic inputs (exported with the policy)."""
     init_tilt_bias: float = 1.0
     """Initial bias of the tilt output (raw units: start by tilting at the full rate limit)."""
+    overlap_update: bool = False
+    """Run each PPO update on a second thread while the next rollout is collected by a copy of
+    the policy and value function from before that update (one update of policy lag; the
+    storage holds the acting copy's log-probabilities, so the ratio and clip are taken against
+    it). On two cores the update's wall time hides behind the collection; use one torch and
+    one MuJoCo thread."""
 
 
 @dataclass

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import csv
 import json
+import math
 import os
 import statistics
 from dataclasses import asdict, dataclass
@@ -149,17 +150,26 @@ def summarize_run(run_dir: str | Path) -> RunSummary:
         raise AtmoError(f"{meta_path}: not a training bundle's metadata ({error})") from error
 
 
-def spread(runs: list[RunSummary]) -> dict[str, dict[str, float]]:
-    """Median, min and max over runs of success, touchdown tilt, touchdown speed, minutes and
-    env-steps (M) to the bar (runs that never met the bar are left out of those two; ``met``
-    counts them) and the update's share of the wall time."""
-    out: dict[str, dict[str, float]] = {}
+def spread(runs: list[RunSummary]) -> dict[str, dict[str, float | None]]:
+    """Median, min and max over runs of success, touchdown tilt, touchdown speed, the update's
+    share of the wall time, and minutes and env-steps (M) to the bar.
+
+    For the two to-the-bar figures a run that never met the bar counts as later than every
+    run that did: the median is over all runs (None when it falls on such a run, i.e. half
+    or more never met the bar) and min/max are over the runs that met it; ``met`` counts them.
+    """
+    out: dict[str, dict[str, float | None]] = {}
     for key in ("success_rate", "touchdown_tilt_deg_mean", "touchdown_speed_mean",
                 "minutes_to_bar", "env_steps_to_bar", "update_share"):
         values = [getattr(r, key) for r in runs if getattr(r, key) is not None]
-        if values:
-            out[key] = {"median": statistics.median(values), "min": min(values),
-                        "max": max(values)}
+        if not values:
+            continue
+        median = statistics.median(values)
+        if key.endswith("_to_bar"):
+            ranked = sorted(values) + [math.inf] * (len(runs) - len(values))
+            median = statistics.median(ranked)
+            median = None if math.isinf(median) else median
+        out[key] = {"median": median, "min": min(values), "max": max(values)}
     out["met"] = {"runs": len(runs), "met_bar": sum(r.minutes_to_bar is not None for r in runs)}
     return out
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 import csv
 import sys
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -32,7 +33,7 @@ import yaml
 from tqdm import tqdm
 
 from atmo_deploy.landing import MAX_TOUCHDOWN_SPEED_M_S, SUCCESS_RADIUS_M
-from atmo_deploy.train.config import TrainConfig
+from atmo_deploy.train.config import PPOConfig, TrainConfig
 from atmo_deploy.train.domain import DomainRanges
 from atmo_deploy.train.env import AtmoEnv, Step
 from atmo_deploy.train.evaluate import EvalSpec, evaluate
@@ -104,6 +105,10 @@ class Iteration:
         obs: the observations after the rollout (the next rollout starts from them).
         collect_s: rollout wall time (s; environment steps and actor inference).
         update_s: PPO update wall time (s; epochs x minibatches).
+        wait_s: wall time (s) the loop spent in the update and not collecting: ``update_s``
+            one after the other, the wait for the update's thread when overlapped.
+        env_steps: environment steps collected (N x horizon; twice that in an overlapped
+            loop's first iteration, which also collects the rollout of its first update).
         mean_reward: mean reward per environment step of the rollout.
         losses: rsl_rl's losses by name.
         stats: the training episodes that ended in the rollout.
@@ -113,6 +118,8 @@ class Iteration:
     obs: Any
     collect_s: float
     update_s: float
+    wait_s: float
+    env_steps: int
     mean_reward: float
     losses: dict[str, float]
     stats: _EpisodeStats
@@ -146,8 +153,96 @@ def ppo_iteration(alg: Any, venv: RslVecEnv, obs: Any, horizon: int) -> Iteratio
     t1 = time.perf_counter()
     losses = alg.update()
     t2 = time.perf_counter()
-    return Iteration(obs=obs, collect_s=t1 - t0, update_s=t2 - t1, mean_reward=mean_reward,
+    return Iteration(obs=obs, collect_s=t1 - t0, update_s=t2 - t1, wait_s=t2 - t1,
+                     env_steps=venv.num_envs * horizon, mean_reward=mean_reward,
                      losses=losses, stats=stats, log=log)
+
+
+class OverlappedIterations:
+    """PPO iterations whose update runs on a second thread while the next rollout is collected
+    (``ppo.overlap_update``).
+
+    A collector (a second rsl_rl ``PPO`` with its own actor, critic and storage) acts with a
+    copy of the learner's policy and value function taken before each update, so the rollout
+    that update k's thread overlaps with is the one update k+1 trains on: one update of policy
+    lag. Before each update the stored log-probabilities and distribution parameters are
+    recomputed with the learner's policy as it is then (:meth:`_reanchor`), so PPO's ratio,
+    clip and adaptive-KL step start from the learner and not from the older copy that acted;
+    the advantages stay the acting copy's. The two storages swap after each iteration. The
+    learner alone is checkpointed and evaluated.
+    """
+
+    def __init__(self, learner: Any, venv: RslVecEnv, ppo: PPOConfig) -> None:
+        self.learner = learner
+        self.venv = venv
+        self.collector = build_ppo(venv, ppo)
+        self.collector.train_mode()
+        self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppo-update")
+        self.primed = False
+
+    def __call__(self, obs: Any, horizon: int) -> Iteration:
+        """One iteration: update on the stored rollout ‖ collect the next one."""
+        env_steps = 0
+        if not self.primed:  # the first update needs a rollout to train on
+            self._sync()
+            obs = collect_rollout(self.collector, self.venv, obs, horizon)[0]
+            self._swap()
+            self.primed = True
+            env_steps += self.venv.num_envs * horizon
+        self._sync()
+        t0 = time.perf_counter()
+        update = self.pool.submit(self._update)
+        obs, mean_reward, stats, log = collect_rollout(self.collector, self.venv, obs, horizon)
+        t1 = time.perf_counter()
+        losses, update_s = update.result()
+        t2 = time.perf_counter()
+        self._swap()
+        return Iteration(obs=obs, collect_s=t1 - t0, update_s=update_s, wait_s=t2 - t1,
+                         env_steps=env_steps + self.venv.num_envs * horizon,
+                         mean_reward=mean_reward, losses=losses, stats=stats, log=log)
+
+    def close(self) -> None:
+        """Stop the update thread."""
+        self.pool.shutdown(wait=True)
+
+    def _update(self) -> tuple[dict[str, float], float]:
+        """The learner's PPO update on its storage (the update thread) and its wall time (s)."""
+        start = time.perf_counter()
+        self._reanchor()
+        losses = self.learner.update()
+        return losses, time.perf_counter() - start
+
+    def _reanchor(self) -> None:
+        """Replace the stored log-probabilities and distribution parameters (mean, std) by the
+        learner's current policy's on the stored observations and actions.
+
+        Without this every update starts one update away from its anchor: the KL to the
+        acting copy is already about ``desired_kl`` before the first gradient step, and the
+        adaptive schedule cut the learning rate to 2e-5..4e-4 (against 1e-3 one after the
+        other) and learning stalled (success 0.08 after 11.5 M env-steps, seed 0; 0.85
+        without the overlap). The advantages are the acting copy's, one update old, with no
+        importance weight: the bias of a policy one update (KL ~0.01) away.
+        """
+        storage = self.learner.storage
+        actor = self.learner.actor
+        with torch.inference_mode():  # the storage's tensors were made in inference mode
+            actor(storage.observations.flatten(0, 1), stochastic_output=True)
+            log_prob = actor.get_output_log_prob(storage.actions.flatten(0, 1))
+            storage.actions_log_prob.copy_(log_prob.view_as(storage.actions_log_prob))
+            for stored, now in zip(storage.distribution_params, actor.output_distribution_params,
+                                   strict=True):
+                stored.copy_(now.view_as(stored))
+
+    def _sync(self) -> None:
+        """The collector acts with the learner's current networks (normalisers included)."""
+        self.collector.actor.load_state_dict(self.learner.actor.state_dict())
+        self.collector.critic.load_state_dict(self.learner.critic.state_dict())
+
+    def _swap(self) -> None:
+        """The filled storage goes to the learner; the learner's cleared one to the collector."""
+        self.learner.storage, self.collector.storage = (self.collector.storage,
+                                                        self.learner.storage)
+
 
 
 def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: str | Path,
@@ -192,6 +287,8 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
         else last["wall_s"] + run.eval_interval_s)
     obs = venv.get_observations()
     alg.train_mode()
+    overlapped = OverlappedIterations(alg, venv, config.ppo) if config.ppo.overlap_update \
+        else None
     while True:
         wall = time.perf_counter() - start
         due = state["env_steps"] >= next_eval if by_steps else wall >= next_eval
@@ -203,16 +300,18 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
         if state["env_steps"] >= run.max_env_steps or wall >= run.max_wall_time_s:
             break
         env.reward_config = config.reward_at(state["iteration"])
-        it = ppo_iteration(alg, venv, obs, config.ppo.horizon)
+        it = overlapped(obs, config.ppo.horizon) if overlapped \
+            else ppo_iteration(alg, venv, obs, config.ppo.horizon)
         obs = it.obs
         state["iteration"] += 1
-        state["env_steps"] += batch_steps
+        state["env_steps"] += it.env_steps
         row = {
             "iteration": state["iteration"], "env_steps": state["env_steps"],
             "wall_s": round(time.perf_counter() - start, 3),
-            "steps_per_s": round(batch_steps / (it.collect_s + it.update_s), 1),
+            "steps_per_s": round(batch_steps / (it.collect_s + it.wait_s), 1),
             "collect_steps_per_s": round(batch_steps / it.collect_s, 1),
             "collect_s": round(it.collect_s, 4), "update_s": round(it.update_s, 4),
+            "update_wait_s": round(it.wait_s, 4),
             "mean_reward": it.mean_reward,
             "learning_rate": alg.learning_rate,
             "action_std": float(alg.actor.output_std.detach().mean()),
@@ -221,13 +320,14 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
             **{k.removeprefix("/"): v for k, v in it.log.items()},
         }
         if metrics_writer is None:
-            metrics_writer = csv.DictWriter(metrics_file, fieldnames=list(row),
+            header = _metrics_header(out / "metrics.csv")
+            metrics_writer = csv.DictWriter(metrics_file, fieldnames=header or list(row),
                                             extrasaction="ignore")
-            if metrics_file.tell() == 0:
+            if not header:
                 metrics_writer.writeheader()
         metrics_writer.writerow(row)
         metrics_file.flush()
-        bar.update(batch_steps)
+        bar.update(it.env_steps)
         bar.set_postfix(sps=f"{row['steps_per_s']:.0f}", reward=f"{row['mean_reward']:.4f}",
                         success=f"{row['train_success']:.2f}",
                         tilt=f"{row['train_tilt_deg']:.0f}")
@@ -236,6 +336,8 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
             torch.save({"alg": alg.save(), "state": state}, checkpoint)
     bar.close()
     metrics_file.close()
+    if overlapped:
+        overlapped.close()
     state["wall_s"] = time.perf_counter() - start
     torch.save({"alg": alg.save(), "state": state}, checkpoint)
     return _export_best(state, alg, vehicle, config, ranges, seed, out, randomization_source)
@@ -325,14 +427,21 @@ def _median(values: list[float] | None) -> float | None:
     return float(np.median(values)) if values else None
 
 
+def _metrics_header(path: Path) -> list[str]:
+    """The columns of an existing ``metrics.csv`` (a resumed run keeps them), else []."""
+    with path.open(newline="") as f:
+        return next(csv.reader(f), [])
+
+
 def _update_share(out: Path) -> float | None:
-    """The PPO update's share of the training wall time so far (collection plus update, from
-    ``metrics.csv``; periodic evaluations excluded)."""
+    """The PPO update's share of the training wall time so far (collection plus the time spent
+    in the update and not collecting, from ``metrics.csv``; periodic evaluations excluded).
+    Rows written before ``update_wait_s`` existed count their ``update_s``."""
     try:
         with (out / "metrics.csv").open() as f:
             rows = list(csv.DictReader(f))
         collect = sum(float(r["collect_s"]) for r in rows)
-        update = sum(float(r["update_s"]) for r in rows)
+        update = sum(float(r.get("update_wait_s") or r["update_s"]) for r in rows)
     except (OSError, KeyError, ValueError):
         return None
     return update / (collect + update) if rows else None

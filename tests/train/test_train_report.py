@@ -59,6 +59,20 @@ def test_compare_gives_the_spread_and_one_figure(tmp_path):
     assert (tmp_path / "curves.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_runs_that_never_met_the_bar_count_as_the_latest_in_the_median(tmp_path):
+    early, late = (0.0, 0.0, None, None), (600.0, 0.96, 66.0, 0.5)
+    later = (1200.0, 0.96, 66.0, 0.5)
+    curves = [[early, late], [early, (300.0, 0.5, 60.0, 0.5), later], [early], [early], [early]]
+    runs = [fake_run(tmp_path, f"seed{s}", s, rows, (0.96, 66.0, 0.5))
+            for s, rows in enumerate(curves)]
+    # 10, 20 min and three never: the median falls on a run that never met the bar.
+    assert compare_runs(runs)["spread"]["minutes_to_bar"] == {"median": None, "min": 10.0,
+                                                              "max": 20.0}
+    # 10, 20, never: the median is the second run, not the mean of the two that met it.
+    assert compare_runs(runs[:3])["spread"]["env_steps_to_bar"] == {"median": 24.0,
+                                                                    "min": 12.0, "max": 24.0}
+
+
 def test_compare_cli_prints_a_table_and_fails_clearly_on_a_bad_run(tmp_path, capsys):
     run = fake_run(tmp_path, "good", 0, [(0.0, 0.0, None, None), (60.0, 0.96, 66.0, 0.5)],
                    (0.96, 66.0, 0.5))
