@@ -6,7 +6,7 @@ pushes, contacts, rewards, terminations, delayed noisy observations, auto-reset)
 collection (environment plus actor inference). The env/raw ratio is the task logic's overhead.
 
 Training figures (the default configuration: 512 environments, horizon 32, rsl_rl PPO): a short
-training run of :func:`atmo_deploy.train.runner.ppo_iteration` (the training loop's body),
+training run of :func:`atmo_deploy.train.runner.iteration_loop` (the training loop's body),
 its end-to-end env-steps/s next to the raw-stepping baseline at the same N measured in the
 same run (:func:`atmo_deploy.train.throughput.raw_step_rate`), and the PPO update's share of
 the wall time; the same for the overlapped loop (``ppo.overlap_update``: the update on a
@@ -39,7 +39,7 @@ from atmo_deploy.train.config import (
 from atmo_deploy.train.domain import default_ranges
 from atmo_deploy.train.env import AtmoEnv
 from atmo_deploy.train.ppo import RslVecEnv, build_ppo
-from atmo_deploy.train.runner import OverlappedIterations, collect_rollout, ppo_iteration
+from atmo_deploy.train.runner import collect_rollout, iteration_loop, ppo_iteration
 from atmo_deploy.train.throughput import raw_step_rate
 from atmo_deploy.vehicle import Vehicle, load_vehicle, static_hover_trim
 
@@ -75,18 +75,16 @@ def training_rows(vehicle: Vehicle, config: TrainConfig, label: str) -> list[dic
     alg = build_ppo(venv, config.ppo)
     alg.train_mode()
     obs = venv.get_observations()
-    overlapped = OverlappedIterations(alg, venv, config.ppo) if config.ppo.overlap_update \
-        else None
+    loop = iteration_loop(alg, venv, config.ppo)
     collect = update = wait = 0.0
     for i in range(WARMUP_ITERATIONS + ITERATIONS):
-        it = overlapped(obs, horizon) if overlapped else ppo_iteration(alg, venv, obs, horizon)
+        it = loop(obs, horizon)
         obs = it.obs
         if i >= WARMUP_ITERATIONS:
             collect += it.collect_s
             update += it.update_s
             wait += it.wait_s
-    if overlapped:
-        overlapped.close()
+    loop.close()
     rate = ITERATIONS * n * horizon / (collect + wait)
     ppo = config.ppo
     note = (f"{label}: N={n} x horizon {horizon}, {ppo.num_epochs} epochs x "

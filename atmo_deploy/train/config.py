@@ -186,9 +186,9 @@ class PPOConfig:
     overlap_update: bool = False
     """Run each PPO update on a second thread while the next rollout is collected by a copy of
     the policy and value function from before that update (one update of policy lag; the
-    storage holds the acting copy's log-probabilities, so the ratio and clip are taken against
-    it). On two cores the update's wall time hides behind the collection; use one torch and
-    one MuJoCo thread."""
+    ratio, clip and KL are re-anchored at the learner). On two cores the update's wall time
+    hides behind the collection (use one torch and one MuJoCo thread), but measured on this
+    task it learns much slower per env-step (docs/training.md), so it is off."""
 
 
 @dataclass

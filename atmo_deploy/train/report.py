@@ -164,12 +164,12 @@ def spread(runs: list[RunSummary]) -> dict[str, dict[str, float | None]]:
         values = [getattr(r, key) for r in runs if getattr(r, key) is not None]
         if not values:
             continue
-        median = statistics.median(values)
         if key.endswith("_to_bar"):
-            ranked = sorted(values) + [math.inf] * (len(runs) - len(values))
-            median = statistics.median(ranked)
-            median = None if math.isinf(median) else median
-        out[key] = {"median": median, "min": min(values), "max": max(values)}
+            median = statistics.median(values + [math.inf] * (len(runs) - len(values)))
+        else:
+            median = statistics.median(values)
+        out[key] = {"median": None if math.isinf(median) else median, "min": min(values),
+                    "max": max(values)}
     out["met"] = {"runs": len(runs), "met_bar": sum(r.minutes_to_bar is not None for r in runs)}
     return out
 

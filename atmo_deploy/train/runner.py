@@ -158,6 +158,28 @@ def ppo_iteration(alg: Any, venv: RslVecEnv, obs: Any, horizon: int) -> Iteratio
                      losses=losses, stats=stats, log=log)
 
 
+class SequentialIterations:
+    """PPO iterations one after the other (:func:`ppo_iteration`), the default loop."""
+
+    def __init__(self, alg: Any, venv: RslVecEnv) -> None:
+        self.alg = alg
+        self.venv = venv
+
+    def __call__(self, obs: Any, horizon: int) -> Iteration:
+        """One iteration: collect, then update."""
+        return ppo_iteration(self.alg, self.venv, obs, horizon)
+
+    def close(self) -> None:
+        """Nothing to stop."""
+
+
+def iteration_loop(alg: Any, venv: RslVecEnv, ppo: PPOConfig
+                   ) -> SequentialIterations | OverlappedIterations:
+    """The training loop's body for ``ppo``: overlapped (``ppo.overlap_update``) or not."""
+    return OverlappedIterations(alg, venv, ppo) if ppo.overlap_update \
+        else SequentialIterations(alg, venv)
+
+
 class OverlappedIterations:
     """PPO iterations whose update runs on a second thread while the next rollout is collected
     (``ppo.overlap_update``).
@@ -244,7 +266,6 @@ class OverlappedIterations:
                                                         self.learner.storage)
 
 
-
 def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: str | Path,
           seed: int = 0, randomization_source: str | None = None, progress: bool = True,
           device: str = "cpu") -> TrainResult:
@@ -287,8 +308,7 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
         else last["wall_s"] + run.eval_interval_s)
     obs = venv.get_observations()
     alg.train_mode()
-    overlapped = OverlappedIterations(alg, venv, config.ppo) if config.ppo.overlap_update \
-        else None
+    loop = iteration_loop(alg, venv, config.ppo)
     while True:
         wall = time.perf_counter() - start
         due = state["env_steps"] >= next_eval if by_steps else wall >= next_eval
@@ -300,8 +320,7 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
         if state["env_steps"] >= run.max_env_steps or wall >= run.max_wall_time_s:
             break
         env.reward_config = config.reward_at(state["iteration"])
-        it = overlapped(obs, config.ppo.horizon) if overlapped \
-            else ppo_iteration(alg, venv, obs, config.ppo.horizon)
+        it = loop(obs, config.ppo.horizon)
         obs = it.obs
         state["iteration"] += 1
         state["env_steps"] += it.env_steps
@@ -336,8 +355,7 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
             torch.save({"alg": alg.save(), "state": state}, checkpoint)
     bar.close()
     metrics_file.close()
-    if overlapped:
-        overlapped.close()
+    loop.close()
     state["wall_s"] = time.perf_counter() - start
     torch.save({"alg": alg.save(), "state": state}, checkpoint)
     return _export_best(state, alg, vehicle, config, ranges, seed, out, randomization_source)
