@@ -15,15 +15,12 @@ share counts only the update's time not hidden behind the collection. Ratios and
 not depend on the machine's speed; the issue's target for the update share is <= 20 %.
 
 ``ATMO_BENCH_TRAIN_LEVERS=1`` also times the update-share levers of :data:`LEVERS` (config
-overrides; none of them is shown to keep the quality bar, so none is the default), and the
-upper bound of overlapping the update with the next rollout: one learner's PPO update in a
-thread while a second learner collects, against the same two one after the other.
+overrides; none of them is shown to keep the quality bar, so none is the default).
 """
 
 from __future__ import annotations
 
 import os
-import threading
 import time
 
 import numpy as np
@@ -39,7 +36,7 @@ from atmo_deploy.train.config import (
 from atmo_deploy.train.domain import default_ranges
 from atmo_deploy.train.env import AtmoEnv
 from atmo_deploy.train.ppo import RslVecEnv, build_ppo
-from atmo_deploy.train.runner import collect_rollout, iteration_loop, ppo_iteration
+from atmo_deploy.train.runner import iteration_loop
 from atmo_deploy.train.throughput import raw_step_rate
 from atmo_deploy.vehicle import Vehicle, load_vehicle, static_hover_trim
 
@@ -105,47 +102,6 @@ def training_rows(vehicle: Vehicle, config: TrainConfig, label: str) -> list[dic
     ]
 
 
-def _learner(vehicle: Vehicle, config: TrainConfig, seed: int) -> list:
-    """[venv, alg, obs] of one learner after one warm-up iteration."""
-    env = AtmoEnv(vehicle, config.env, config.reward, default_ranges(vehicle), seed=seed)
-    venv = RslVecEnv(env)
-    alg = build_ppo(venv, config.ppo)
-    alg.train_mode()
-    return [venv, alg, ppo_iteration(alg, venv, venv.get_observations(), config.ppo.horizon).obs]
-
-
-def overlap_rows(vehicle: Vehicle, repeats: int = 3) -> list[dict]:
-    """Wall time of learner A's rollout and learner B's update run concurrently (two
-    threads) against one after the other: the most that overlapping the update with the next
-    rollout could save on this machine (median ratio of ``repeats``)."""
-    config = TrainConfig()
-    torch.set_num_threads(config.run.torch_threads)
-    horizon = config.ppo.horizon
-    a, b = _learner(vehicle, config, 0), _learner(vehicle, config, 1)
-    ratios, sequential_s = [], []
-    for _ in range(repeats):
-        timings = []
-        for overlapped in (False, True):
-            b[2] = collect_rollout(b[1], b[0], b[2], horizon)[0]  # B's storage is full
-            start = time.perf_counter()
-            if overlapped:
-                update = threading.Thread(target=b[1].update)
-                update.start()
-                a[2] = collect_rollout(a[1], a[0], a[2], horizon)[0]
-                update.join()
-            else:
-                a[2] = collect_rollout(a[1], a[0], a[2], horizon)[0]
-                b[1].update()
-            timings.append(time.perf_counter() - start)
-            a[1].storage.clear()
-        sequential_s.append(timings[0])
-        ratios.append(timings[1] / timings[0])
-    return [{"area": "train", "metric": "rollout || update (threads) / one after the other",
-             "value": float(np.median(ratios)), "unit": "ratio",
-             "note": f"default config; sequential {np.median(sequential_s):.2f} s; < 1 is "
-                     "the most an overlapped loop could save"}]
-
-
 def _best_rate(fn, steps: int) -> float:
     rates = []
     for _ in range(REPEATS):
@@ -200,7 +156,6 @@ def run() -> list[dict]:
     if os.environ.get("ATMO_BENCH_TRAIN_LEVERS"):
         for name, overrides in LEVERS.items():
             training += training_rows(vehicle, config_from_dict(overrides), name)[1:]
-        training += overlap_rows(vehicle)
     return [
         {"area": "train", "metric": "raw mujoco.batch env-steps/s", "value": raw_rate,
          "unit": "env-steps/s", "note": note},
