@@ -26,7 +26,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: $(STAMP)
-	$(LOOPBACK) $(PY) -m pytest -q tests
+	$(LOOPBACK) $(PY) -m pytest -q --durations=15 tests
 
 demo: $(STAMP)
 	$(LOOPBACK) $(PY) -m atmo_deploy.demo

@@ -56,6 +56,9 @@ LEVERS = {  # name -> TrainConfig overrides (sections as in a --config file)
     "1024 envs, 2 x 2 (double minibatch)": {"env": {"num_envs": 1024},
                                              "ppo": {"num_epochs": 2}},
     "actor and critic 2 x 64": {"ppo": {"actor_hidden": [64, 64], "critic_hidden": [64, 64]}},
+    "256 envs (twice the updates per env-step)": {"env": {"num_envs": 256}},
+    "256 envs, actor and critic 2 x 64": {"env": {"num_envs": 256}, "ppo": {
+        "actor_hidden": [64, 64], "critic_hidden": [64, 64]}},
     "1 torch thread": {"run": {"torch_threads": 1}},
 }
 
