@@ -186,9 +186,13 @@ class PPOConfig:
     overlap_update: bool = False
     """Run each PPO update on a second thread while the next rollout is collected by a copy of
     the policy and value function from before that update (one update of policy lag; the
-    ratio, clip and KL are re-anchored at the learner). On two cores the update's wall time
-    hides behind the collection (use one torch and one MuJoCo thread), but measured on this
-    task it learns much slower per env-step (docs/training.md), so it is off."""
+    advantages are recomputed with the learner's critic, the ratio, clip and KL re-anchored at
+    the learner's policy, and each advantage importance-weighted from the acting copy to the
+    learner: the decoupled PPO objective). On two cores the update's wall time hides behind
+    the collection (use one torch and one MuJoCo thread)."""
+    overlap_weight_max: float = 2.0
+    """Truncation of the overlapped loop's importance weight pi_learner / pi_acting on each
+    advantage (dimensionless; only with ``overlap_update``)."""
 
 
 @dataclass

@@ -187,10 +187,11 @@ class OverlappedIterations:
     A collector (a second rsl_rl ``PPO`` with its own actor, critic and storage) acts with a
     copy of the learner's policy and value function taken before each update, so the rollout
     that update k's thread overlaps with is the one update k+1 trains on: one update of policy
-    lag. Before each update the stored log-probabilities and distribution parameters are
-    recomputed with the learner's policy as it is then (:meth:`_reanchor`), so PPO's ratio,
-    clip and adaptive-KL step start from the learner and not from the older copy that acted;
-    the advantages stay the acting copy's. The two storages swap after each iteration. The
+    lag. Before each update the stored rollout is re-anchored at the learner as it is then
+    (:meth:`_reanchor`): its values, returns and advantages are recomputed with the learner's
+    critic, its log-probabilities and distribution parameters with the learner's policy, and
+    each advantage is importance-weighted from the acting copy to the learner (the decoupled
+    PPO objective of Hilton et al. 2021). The two storages swap after each iteration. The
     learner alone is checkpointed and evaluated.
     """
 
@@ -200,6 +201,8 @@ class OverlappedIterations:
         self.collector = build_ppo(venv, ppo)
         self.collector.train_mode()
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppo-update")
+        self.weight_max = ppo.overlap_weight_max
+        self.bootstrap_obs: Any = None
         self.primed = False
 
     def __call__(self, obs: Any, horizon: int) -> Iteration:
@@ -208,7 +211,7 @@ class OverlappedIterations:
         if not self.primed:  # the first update needs a rollout to train on
             self._sync()
             obs = collect_rollout(self.collector, self.venv, obs, horizon)[0]
-            self._swap()
+            self._swap(obs)
             self.primed = True
             env_steps += self.venv.num_envs * horizon
         self._sync()
@@ -218,7 +221,7 @@ class OverlappedIterations:
         t1 = time.perf_counter()
         losses, update_s = update.result()
         t2 = time.perf_counter()
-        self._swap()
+        self._swap(obs)
         return Iteration(obs=obs, collect_s=t1 - t0, update_s=update_s, wait_s=t2 - t1,
                          env_steps=env_steps + self.venv.num_envs * horizon,
                          mean_reward=mean_reward, losses=losses, stats=stats, log=log)
@@ -235,33 +238,49 @@ class OverlappedIterations:
         return losses, time.perf_counter() - start
 
     def _reanchor(self) -> None:
-        """Replace the stored log-probabilities and distribution parameters (mean, std) by the
-        learner's current policy's on the stored observations and actions.
+        """Anchor the stored rollout at the learner as it is now, the proximal policy.
 
-        Without this every update starts one update away from its anchor: the KL to the
-        acting copy is already about ``desired_kl`` before the first gradient step, and the
-        adaptive schedule cut the learning rate to 2e-5..4e-4 (against 1e-3 one after the
-        other) and learning stalled (success 0.08 after 11.5 M env-steps, seed 0; 0.85
-        without the overlap). The advantages are the acting copy's, one update old, with no
-        importance weight: the bias of a policy one update (KL ~0.01) away.
+        - Values, returns and advantages: recomputed (GAE, rsl_rl's ``compute_returns``) with
+          the learner's critic on the stored observations and :attr:`bootstrap_obs`; only the
+          time-out bootstrap already folded into the rewards stays the acting copy's.
+        - Log-probabilities and distribution parameters (mean, std): the learner's policy on
+          the stored observations and actions, so PPO's ratio, clip and adaptive-KL step
+          start from the learner.
+        - Each advantage times the importance weight min(pi_learner / pi_acting,
+          ``ppo.overlap_weight_max``) of its action.
+
+        rsl_rl's clipped surrogate then becomes the decoupled objective of Hilton et al. 2021
+        (*Batch size-invariance for policy optimization*), E_acting[w min(r A, clip(r) A)]
+        with r = pi / pi_learner and w = pi_learner / pi_acting. Measured on this task
+        (docs/training.md): without the policy re-anchoring the adaptive schedule cut the
+        learning rate to 2e-5..4e-4 and learning stalled; without the critic's, the value
+        loss was 4-8 times the sequential loop's and learning took about twice the updates.
         """
         storage = self.learner.storage
         actor = self.learner.actor
         with torch.inference_mode():  # the storage's tensors were made in inference mode
             actor(storage.observations.flatten(0, 1), stochastic_output=True)
             log_prob = actor.get_output_log_prob(storage.actions.flatten(0, 1))
-            storage.actions_log_prob.copy_(log_prob.view_as(storage.actions_log_prob))
+            log_prob = log_prob.view_as(storage.actions_log_prob)
+            weight = torch.exp(log_prob - storage.actions_log_prob)
+            storage.actions_log_prob.copy_(log_prob)
             for stored, now in zip(storage.distribution_params, actor.output_distribution_params,
                                    strict=True):
                 stored.copy_(now.view_as(stored))
+            values = self.learner.critic(storage.observations.flatten(0, 1))
+            storage.values.copy_(values.view_as(storage.values))
+            self.learner.compute_returns(self.bootstrap_obs)
+            storage.advantages.mul_(weight.clamp(max=self.weight_max))
 
     def _sync(self) -> None:
         """The collector acts with the learner's current networks (normalisers included)."""
         self.collector.actor.load_state_dict(self.learner.actor.state_dict())
         self.collector.critic.load_state_dict(self.learner.critic.state_dict())
 
-    def _swap(self) -> None:
-        """The filled storage goes to the learner; the learner's cleared one to the collector."""
+    def _swap(self, bootstrap_obs: Any) -> None:
+        """The filled storage goes to the learner, with the observations after its last step
+        (``bootstrap_obs``, for the returns); the learner's cleared one to the collector."""
+        self.bootstrap_obs = bootstrap_obs
         self.learner.storage, self.collector.storage = (self.collector.storage,
                                                         self.learner.storage)
 

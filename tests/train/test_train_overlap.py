@@ -1,5 +1,7 @@
 """The overlapped loop (``ppo.overlap_update``): each update trains on the rollout that the
-policy from before the previous update collected, and the learner alone learns."""
+policy from before the previous update collected, re-anchored at the learner (its critic's
+advantages, its policy's log-probabilities, importance weights), and the learner alone
+learns."""
 
 import torch
 
@@ -59,17 +61,28 @@ def test_overlapped_update_trains_on_the_rollout_of_the_policy_before_it():
         assert learner.storage.step == HORIZON  # full, for the next update
         assert loop.collector.storage.step == 0  # the learner's cleared one, for the next fill
         # The next update is anchored at the learner as it is, not at the copy that acted.
-        acting_log_prob = learner.storage.actions_log_prob.clone()
-        acting_std = learner.storage.distribution_params[1].clone()
+        assert loop.bootstrap_obs is second.obs  # the returns bootstrap from the next state
+        storage = learner.storage
+        acting_log_prob = storage.actions_log_prob.clone()
+        acting_std = storage.distribution_params[1].clone()
+        acting_values = storage.values.clone()
         loop._reanchor()
         torch.testing.assert_close(stored_means(learner, learner.actor),
-                                   learner.storage.distribution_params[0])
-        assert not torch.allclose(acting_log_prob, learner.storage.actions_log_prob)
-        assert not torch.allclose(acting_std, learner.storage.distribution_params[1])
+                                   storage.distribution_params[0])
+        assert not torch.allclose(acting_std, storage.distribution_params[1])
         with torch.inference_mode():
-            learner.actor(learner.storage.observations.flatten(0, 1), stochastic_output=True)
-            torch.testing.assert_close(
-                learner.storage.actions_log_prob.flatten(),
-                learner.actor.get_output_log_prob(learner.storage.actions.flatten(0, 1)))
+            obs = storage.observations.flatten(0, 1)
+            learner.actor(obs, stochastic_output=True)
+            learner_log_prob = learner.actor.get_output_log_prob(storage.actions.flatten(0, 1))
+            torch.testing.assert_close(storage.actions_log_prob.flatten(), learner_log_prob)
+            # The values are the learner's critic's, not the acting copy's.
+            torch.testing.assert_close(storage.values.flatten(), learner.critic(obs).flatten())
+            assert not torch.allclose(acting_values, storage.values)
+            # Each advantage is the learner's GAE times min(pi_learner / pi_acting, 2).
+            weighted = storage.advantages.clone()
+            learner.compute_returns(second.obs)
+            weight = torch.exp(learner_log_prob.view_as(acting_log_prob) - acting_log_prob)
+            assert weight.std() > 1e-3  # the two policies differ, so the weights do
+            torch.testing.assert_close(weighted, storage.advantages * weight.clamp(max=2.0))
     finally:
         loop.close()
