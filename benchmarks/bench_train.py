@@ -60,6 +60,7 @@ LEVERS = {  # name -> TrainConfig overrides (sections as in a --config file)
     "256 envs, actor and critic 2 x 64": {"env": {"num_envs": 256}, "ppo": {
         "actor_hidden": [64, 64], "critic_hidden": [64, 64]}},
     "1 torch thread": {"run": {"torch_threads": 1}},
+    "overlapped update, 256 envs": {**OVERLAPPED, "env": {"nthread": 1, "num_envs": 256}},
 }
 
 
