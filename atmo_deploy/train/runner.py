@@ -254,12 +254,14 @@ class OverlappedIterations:
         with r = pi / pi_learner and w = pi_learner / pi_acting. Measured on this task
         (docs/training.md): without the policy re-anchoring the adaptive schedule cut the
         learning rate to 2e-5..4e-4 and learning stalled; without the critic's, the value
-        loss was 4-8 times the sequential loop's and learning took about twice the updates.
+        loss was 4-8 times the sequential loop's and success was 0.06 at 8.4 M env-steps
+        (0.40-0.92 one after the other).
         """
         storage = self.learner.storage
         actor = self.learner.actor
         with torch.inference_mode():  # the storage's tensors were made in inference mode
-            actor(storage.observations.flatten(0, 1), stochastic_output=True)
+            obs = storage.observations.flatten(0, 1)
+            actor(obs, stochastic_output=True)
             log_prob = actor.get_output_log_prob(storage.actions.flatten(0, 1))
             log_prob = log_prob.view_as(storage.actions_log_prob)
             weight = torch.exp(log_prob - storage.actions_log_prob)
@@ -267,7 +269,7 @@ class OverlappedIterations:
             for stored, now in zip(storage.distribution_params, actor.output_distribution_params,
                                    strict=True):
                 stored.copy_(now.view_as(stored))
-            values = self.learner.critic(storage.observations.flatten(0, 1))
+            values = self.learner.critic(obs)
             storage.values.copy_(values.view_as(storage.values))
             self.learner.compute_returns(self.bootstrap_obs)
             storage.advantages.mul_(weight.clamp(max=self.weight_max))
