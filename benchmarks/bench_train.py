@@ -61,6 +61,8 @@ LEVERS = {  # name -> TrainConfig overrides (sections as in a --config file)
         "actor_hidden": [64, 64], "critic_hidden": [64, 64]}},
     "1 torch thread": {"run": {"torch_threads": 1}},
     "overlapped update, 256 envs": {**OVERLAPPED, "env": {"nthread": 1, "num_envs": 256}},
+    "overlapped update, 5 epochs": {**OVERLAPPED, "ppo": {"overlap_update": True,
+                                                          "num_epochs": 5}},
 }
 
 
