@@ -128,9 +128,9 @@ class Iteration:
 
 def collect_rollout(alg: Any, venv: RslVecEnv, obs: Any, horizon: int
                     ) -> tuple[Any, float, _EpisodeStats, dict[str, float]]:
-    """Fill the PPO storage with ``horizon`` steps of every environment (stochastic policy)
-    and compute the returns; (next observations, mean reward per step, ended episodes, the
-    last step's reward terms)."""
+    """Fill the PPO storage with ``horizon`` steps of every environment (stochastic policy);
+    (next observations, mean reward per step, ended episodes, the last step's reward terms).
+    The returns are left to the loop: it computes them with the critic it updates from."""
     stats = _EpisodeStats()
     reward_sum = 0.0
     extras: dict[str, Any] = {"log": {}}
@@ -141,7 +141,6 @@ def collect_rollout(alg: Any, venv: RslVecEnv, obs: Any, horizon: int
             alg.process_env_step(obs, rewards, dones, extras)
             stats.add(venv.last_step)
             reward_sum += float(rewards.mean())
-        alg.compute_returns(obs)
     return obs, reward_sum / horizon, stats, extras["log"]
 
 
@@ -150,6 +149,8 @@ def ppo_iteration(alg: Any, venv: RslVecEnv, obs: Any, horizon: int) -> Iteratio
     the PPO update (the training loop's body; ``make bench`` times the same function)."""
     t0 = time.perf_counter()
     obs, mean_reward, stats, log = collect_rollout(alg, venv, obs, horizon)
+    with torch.inference_mode():  # the storage's tensors were made in inference mode
+        alg.compute_returns(obs)
     t1 = time.perf_counter()
     losses = alg.update()
     t2 = time.perf_counter()
