@@ -5,17 +5,18 @@ Environment figures (N = 1024, same model and thread count, flying start states)
 pushes, contacts, rewards, terminations, delayed noisy observations, auto-reset), and
 collection (environment plus actor inference). The env/raw ratio is the task logic's overhead.
 
-Training figures (the default configuration: 512 environments, horizon 32, rsl_rl PPO): a short
-training run of :func:`atmo_deploy.train.runner.iteration_loop` (the training loop's body),
-its end-to-end env-steps/s next to the raw-stepping baseline at the same N measured in the
-same run (:func:`atmo_deploy.train.throughput.raw_step_rate`), and the PPO update's share of
-the wall time; the same for the overlapped loop (``ppo.overlap_update``: the update on a
-second thread while the next rollout is collected, one torch and one MuJoCo thread), whose
-share counts only the update's time not hidden behind the collection. Ratios and shares do
-not depend on the machine's speed; the issue's target for the update share is <= 20 %.
+Training figures (the default configuration: 512 environments, horizon 32, rsl_rl PPO, the
+update on a second thread while the next rollout is collected, one torch and one MuJoCo
+thread): a short training run of :func:`atmo_deploy.train.runner.iteration_loop` (the
+training loop's body), its end-to-end env-steps/s next to the raw-stepping baseline at the same
+N measured in the same run (:func:`atmo_deploy.train.throughput.raw_step_rate`), and the PPO
+update's share of the wall time, which counts only the update's time not hidden behind the
+collection; the same for the sequential loop (collect, then update, two threads each; the
+default until session 8). Ratios and shares do not depend on the machine's speed; the issue's
+target for the update share is <= 20 %.
 
 ``ATMO_BENCH_TRAIN_LEVERS=1`` also times the update-share levers of :data:`LEVERS` (config
-overrides; none of them is shown to keep the quality bar, so none is the default).
+overrides of the sequential loop, and two of the default).
 """
 
 from __future__ import annotations
@@ -45,24 +46,33 @@ STEPS = 40
 REPEATS = 3
 WARMUP_ITERATIONS = 2
 ITERATIONS = 6
-OVERLAPPED = {  # the update on a second thread while the next rollout is collected
-    "ppo": {"overlap_update": True}, "env": {"nthread": 1}, "run": {"torch_threads": 1}}
+SEQUENTIAL = {  # collect, then update: the default until session 8
+    "ppo": {"overlap_update": False, "num_epochs": 4}, "env": {"nthread": 2},
+    "run": {"torch_threads": 2}}
+
+
+def _sequential(overrides: dict) -> dict:
+    """``overrides`` on top of :data:`SEQUENTIAL` (section by section)."""
+    return {name: {**SEQUENTIAL.get(name, {}), **overrides.get(name, {})}
+            for name in SEQUENTIAL.keys() | overrides.keys()}
+
+
 LEVERS = {  # name -> TrainConfig overrides (sections as in a --config file)
-    "2 epochs x 2 minibatches": {"ppo": {"num_epochs": 2}},
-    "4 epochs x 1 minibatch": {"ppo": {"num_minibatches": 1}},
-    "2 epochs x 1 minibatch": {"ppo": {"num_epochs": 2, "num_minibatches": 1}},
-    "1024 envs, 4 x 4 (same minibatch size)": {"env": {"num_envs": 1024},
-                                                "ppo": {"num_minibatches": 4}},
-    "1024 envs, 2 x 2 (double minibatch)": {"env": {"num_envs": 1024},
-                                             "ppo": {"num_epochs": 2}},
-    "actor and critic 2 x 64": {"ppo": {"actor_hidden": [64, 64], "critic_hidden": [64, 64]}},
-    "256 envs (twice the updates per env-step)": {"env": {"num_envs": 256}},
-    "256 envs, actor and critic 2 x 64": {"env": {"num_envs": 256}, "ppo": {
-        "actor_hidden": [64, 64], "critic_hidden": [64, 64]}},
-    "1 torch thread": {"run": {"torch_threads": 1}},
-    "overlapped update, 256 envs": {**OVERLAPPED, "env": {"nthread": 1, "num_envs": 256}},
-    "overlapped update, 5 epochs": {**OVERLAPPED, "ppo": {"overlap_update": True,
-                                                          "num_epochs": 5}},
+    "2 epochs x 2 minibatches": _sequential({"ppo": {"num_epochs": 2}}),
+    "4 epochs x 1 minibatch": _sequential({"ppo": {"num_minibatches": 1}}),
+    "2 epochs x 1 minibatch": _sequential({"ppo": {"num_epochs": 2, "num_minibatches": 1}}),
+    "1024 envs, 4 x 4 (same minibatch size)": _sequential({"env": {"num_envs": 1024},
+                                                           "ppo": {"num_minibatches": 4}}),
+    "1024 envs, 2 x 2 (double minibatch)": _sequential({"env": {"num_envs": 1024},
+                                                        "ppo": {"num_epochs": 2}}),
+    "actor and critic 2 x 64": _sequential({"ppo": {"actor_hidden": [64, 64],
+                                                    "critic_hidden": [64, 64]}}),
+    "256 envs (twice the updates per env-step)": _sequential({"env": {"num_envs": 256}}),
+    "256 envs, actor and critic 2 x 64": _sequential({"env": {"num_envs": 256}, "ppo": {
+        "actor_hidden": [64, 64], "critic_hidden": [64, 64]}}),
+    "1 torch thread": _sequential({"run": {"torch_threads": 1}}),
+    "overlapped update, 256 envs": {"env": {"num_envs": 256}},
+    "overlapped update, 4 epochs": {"ppo": {"num_epochs": 4}},
 }
 
 
@@ -122,8 +132,8 @@ def run() -> list[dict]:
     run's env-steps/s and update share against raw stepping at its N."""
     torch.set_num_threads(2)
     vehicle = load_vehicle(None)
-    env = AtmoEnv(vehicle, EnvConfig(num_envs=NUM_ENVS), RewardConfig(), default_ranges(vehicle),
-                  seed=0)
+    env = AtmoEnv(vehicle, EnvConfig(num_envs=NUM_ENVS, nthread=2), RewardConfig(),
+                  default_ranges(vehicle), seed=0)
     trim = static_hover_trim(env.model, 0.0)
     action = np.zeros((NUM_ENVS, 5))
     action[:, :4] = 2.0 * trim - 1.0
@@ -158,7 +168,7 @@ def run() -> list[dict]:
     collect_rate = _best_rate(collection, STEPS)
     note = f"N={NUM_ENVS}, {env.config.nthread} MuJoCo threads, 4 substeps per env step"
     training = training_rows(vehicle, TrainConfig(), "default config")
-    training += training_rows(vehicle, config_from_dict(OVERLAPPED), "overlapped update")
+    training += training_rows(vehicle, config_from_dict(SEQUENTIAL), "sequential loop")
     if os.environ.get("ATMO_BENCH_TRAIN_LEVERS"):
         for name, overrides in LEVERS.items():
             training += training_rows(vehicle, config_from_dict(overrides), name)[1:]

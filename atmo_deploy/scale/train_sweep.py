@@ -227,7 +227,8 @@ def plan_trials(args: argparse.Namespace, out: Path) -> tuple[list[Trial], list[
 
 
 def cpus_per_trial(args: argparse.Namespace, configs: list[dict]) -> float:
-    """``--cpus-per-trial``, or the most threads any trial uses (MuJoCo batch, torch)."""
+    """``--cpus-per-trial``, or the most threads any trial keeps busy
+    (:meth:`TrainConfig.cpu_threads`)."""
     if args.cpus_per_trial is not None:
         if args.cpus_per_trial <= 0:
             raise AtmoError("--cpus-per-trial must be positive")
@@ -235,7 +236,7 @@ def cpus_per_trial(args: argparse.Namespace, configs: list[dict]) -> float:
     from atmo_deploy.train.config import config_from_dict
 
     parsed = [config_from_dict(copy.deepcopy(c)) for c in configs]
-    return float(max(max(c.env.nthread, c.run.torch_threads) for c in parsed))
+    return float(max(c.cpu_threads() for c in parsed))
 
 
 def _write_state(out: Path, state: dict[str, Any]) -> None:
@@ -338,8 +339,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
                         help="cuda: one GPU per trial (networks on the GPU, simulation on CPUs)")
     parser.add_argument("--cpus-per-trial", type=float,
-                        help="CPUs one trial reserves (default: its max(env.nthread, "
-                        "run.torch_threads))")
+                        help="CPUs one trial reserves (default: the threads it keeps busy, "
+                        "env.nthread + run.torch_threads with the overlapped update)")
     parser.add_argument("--address", help="join a Ray cluster: auto or HOST:PORT (default: "
                         "start a local instance on 127.0.0.1)")
     parser.add_argument("--resume", action="store_true",

@@ -79,8 +79,9 @@ class EnvConfig:
     """Domain randomisation of c_T, c_M, T_m, tilt rate and latency."""
     per_rotor_randomization: bool = False
     """Draw c_T and c_M per rotor instead of one value per environment (released: per env)."""
-    nthread: int = 2
-    """MuJoCo batch threads."""
+    nthread: int = 1
+    """MuJoCo batch threads (1: the collection keeps one core, the overlapped update the other;
+    2 suits the sequential loop on two cores)."""
 
 
 @dataclass
@@ -153,8 +154,9 @@ class PPOConfig:
 
     horizon: int = 32
     """Control steps per environment per update (released: 24)."""
-    num_epochs: int = 4
-    """Passes over each batch (released: 5)."""
+    num_epochs: int = 5
+    """Passes over each batch (released: 5; 4 before the overlapped loop became the default,
+    where a fifth epoch costs no wall time because the update hides behind the collection)."""
     num_minibatches: int = 2
     """Minibatches per pass (released: 4)."""
     learning_rate: float = 1e-3
@@ -183,7 +185,7 @@ class PPOConfig:
     """Running mean/std normalisation of actor and critic inputs (exported with the policy)."""
     init_tilt_bias: float = 1.0
     """Initial bias of the tilt output (raw units: start by tilting at the full rate limit)."""
-    overlap_update: bool = False
+    overlap_update: bool = True
     """Run each PPO update on a second thread while the next rollout is collected by a copy of
     the policy and value function from before that update (one update of policy lag; the
     advantages are recomputed with the learner's critic, the ratio, clip and KL re-anchored at
@@ -214,8 +216,9 @@ class RunConfig:
     """Episodes of the evaluation written into the bundle."""
     checkpoint_interval: int = 50
     """Save a resumable checkpoint every this many updates."""
-    torch_threads: int = 2
-    """torch intra-op threads."""
+    torch_threads: int = 1
+    """torch intra-op threads (1 for the overlapped update on its own core; 2 suits the
+    sequential loop on two cores)."""
 
 
 @dataclass(frozen=True)
@@ -236,6 +239,13 @@ class TrainConfig:
     run: RunConfig = field(default_factory=RunConfig)
     stages: tuple[RewardStage, ...] = ()
     """Reward overrides that start at given PPO updates (a curriculum; none by default)."""
+
+    def cpu_threads(self) -> int:
+        """Threads a run keeps busy: the MuJoCo batch and torch one after the other, or side by
+        side when the update overlaps the collection (``ppo.overlap_update``)."""
+        if self.ppo.overlap_update:
+            return self.env.nthread + self.run.torch_threads
+        return max(self.env.nthread, self.run.torch_threads)
 
     def reward_at(self, update: int) -> RewardConfig:
         """The reward configuration in force at PPO update ``update``."""

@@ -25,7 +25,8 @@ TINY = {
     "env": {"num_envs": 32, "nthread": 1},
     "ppo": {"horizon": 8, "num_epochs": 1, "num_minibatches": 1, "actor_hidden": [32, 32],
             "critic_hidden": [32, 32]},
-    "run": {"max_env_steps": 32 * 8 * UPDATES, "max_wall_time_s": 300.0,
+    # One rollout more than updates: the default overlapped loop's first update needs one.
+    "run": {"max_env_steps": 32 * 8 * (UPDATES + 1), "max_wall_time_s": 300.0,
             "eval_interval_s": 1000.0, "eval_episodes": 8, "final_eval_episodes": 8,
             "checkpoint_interval": 10, "torch_threads": 1},
 }

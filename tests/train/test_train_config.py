@@ -50,3 +50,12 @@ def test_reward_stages_accumulate_by_update():
         config_from_dict({"stages": [{"at_update": 5, "reward": {"tilted": 0.8}}]})
     with pytest.raises(AtmoError, match="at_update"):
         config_from_dict({"stages": [{"reward": {}}]})
+
+
+def test_cpu_threads_count_the_overlapped_update_beside_the_collection():
+    assert TrainConfig().cpu_threads() == 2  # the default: one MuJoCo, one torch thread, overlapped
+    sequential = config_from_dict({"ppo": {"overlap_update": False},
+                                   "env": {"nthread": 2}, "run": {"torch_threads": 2}})
+    assert sequential.cpu_threads() == 2  # one after the other: the larger of the two
+    wide = config_from_dict({"env": {"nthread": 3}, "run": {"torch_threads": 2}})
+    assert wide.cpu_threads() == 5

@@ -19,12 +19,15 @@ from atmo_deploy.vehicle import load_vehicle, save_vehicle
 
 VEHICLE = load_vehicle(None)
 RANGES = default_ranges(VEHICLE)
-ITERATIONS = 100
+UPDATES = 100
+# env-steps: 101 rollouts of 256 environments x 16 steps, since the default overlapped loop's
+# first iteration collects two (the first update needs one to train on).
+BUDGET = 256 * 16 * (UPDATES + 1)
 SMOKE = {
-    "env": {"num_envs": 256, "nthread": 2},
+    "env": {"num_envs": 256},
     "ppo": {"horizon": 16},
-    "run": {"max_env_steps": 256 * 16 * ITERATIONS, "max_wall_time_s": 150.0,
-            "eval_interval_steps": 256 * 16 * ITERATIONS // 2, "eval_episodes": 64,
+    "run": {"max_env_steps": BUDGET, "max_wall_time_s": 150.0,
+            "eval_interval_steps": BUDGET // 2, "eval_episodes": 64,
             "final_eval_episodes": 64,
             "checkpoint_interval": 20, "torch_threads": 1},
 }
@@ -41,7 +44,8 @@ def test_smoke_training_learns_and_exports(tmp_path, capsys):
     assert cli.main(["--config", str(config), "--seed", "1", "--no-progress", "--randomization",
                      str(randomization), "--vehicle", str(vehicle), "-o", str(run)]) == 0
     rows = list(csv.DictReader((run / "metrics.csv").open()))
-    assert len(rows) == ITERATIONS  # the step budget, not the (generous) wall limit, ended it
+    assert int(rows[-1]["env_steps"]) == BUDGET  # the step budget, not the wall limit, ended it
+    assert len(rows) == UPDATES
     # Same task, same seed, deterministic policies: the untrained actor (seed 1) vs the bundle.
     config = config_from_dict(SMOKE)
     env = dataclasses.replace(config.env, num_envs=128)
@@ -51,19 +55,21 @@ def test_smoke_training_learns_and_exports(tmp_path, capsys):
     before = mean_step_reward(untrained, VEHICLE, env, config.reward, RANGES, 150, seed=7)
     after = mean_step_reward(str(run / "policy"), VEHICLE, env, config.reward, RANGES, 150,
                              seed=7)
-    # Untrained: about -0.05 per step (it crashes, -2 each time); trained: clearly better.
-    assert after > before + 0.02, (before, after)
+    # Untrained: about -0.075 per step (it crashes, -2 each time). Measured gains after the 100
+    # updates (2026-12-17): the default overlapped loop +0.020 for seeds 1-3 (one update of lag
+    # costs early), the sequential loop +0.029 for seed 1; the test asks for three quarters.
+    assert after > before + 0.015, (before, after)
     for name in ("config.yaml", "curve.csv", "checkpoint.pt", "policy/policy.onnx",
                  "policy/policy.pt", "policy/policy.json"):
         assert (run / name).exists(), name
     meta = json.loads((run / "policy" / "policy.json").read_text())
-    assert meta["training"]["env_steps"] == 256 * 16 * len(rows)
+    assert meta["training"]["env_steps"] == BUDGET
     assert meta["randomization"]["source"] == str(randomization)
     assert meta["randomization"]["motor_time_constant"]["low"] == 0.10
     assert meta["evaluation"]["episodes"] == 64
     curve = meta["training"]["curve"]  # the time-to-quality curve travels with the bundle
     # Evaluated on the env-step schedule: at the start, half way and at the end.
-    assert [row["env_steps"] for row in curve] == [0, 256 * 8 * len(rows), 256 * 16 * len(rows)]
+    assert [row["env_steps"] for row in curve] == [0, BUDGET // 2, BUDGET]
     assert meta["training"]["raw_env_steps_per_s"] > 0  # the machine's baseline travels too
     assert 0.0 < meta["training"]["update_share"] < 1.0
     assert meta["training"]["selected"]["env_steps"] in {row["env_steps"] for row in curve}
