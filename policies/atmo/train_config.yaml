@@ -19,6 +19,8 @@ env:
   observation_noise: true
   max_delay_steps: 3
   push: true
+  disturbance: paper
+  bias_scale: 1.0
   push_time_fraction: 0.8
   push_duration_max: 0.2
   push_force_scale: 0.2
@@ -26,7 +28,7 @@ env:
   tilt_rate_min: -1.0
   randomize: true
   per_rotor_randomization: false
-  nthread: 2
+  nthread: 1
 reward:
   lin_vel: -0.1
   ang_vel: -0.3
@@ -56,7 +58,7 @@ reward:
   touchdown_speed_bad: 1.0
 ppo:
   horizon: 32
-  num_epochs: 4
+  num_epochs: 5
   num_minibatches: 2
   learning_rate: 0.001
   desired_kl: 0.01
@@ -75,12 +77,15 @@ ppo:
   - 128
   obs_normalization: true
   init_tilt_bias: 1.0
+  overlap_update: true
+  overlap_weight_max: 2.0
 run:
-  max_env_steps: 100000000
-  max_wall_time_s: 900.0
+  max_env_steps: 20971520
+  max_wall_time_s: 3600
   eval_interval_s: 60.0
+  eval_interval_steps: 1048576
   eval_episodes: 256
   final_eval_episodes: 1000
   checkpoint_interval: 50
-  torch_threads: 2
+  torch_threads: 1
 stages: []
