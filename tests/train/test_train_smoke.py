@@ -23,11 +23,12 @@ UPDATES = 100
 # env-steps: 101 rollouts of 256 environments x 16 steps, since the default overlapped loop's
 # first iteration collects two (the first update needs one to train on).
 BUDGET = 256 * 16 * (UPDATES + 1)
+HALF_WAY = 256 * 16 * 51  # the periodic evaluations: here and at the budget's end
 SMOKE = {
     "env": {"num_envs": 256},
     "ppo": {"horizon": 16},
     "run": {"max_env_steps": BUDGET, "max_wall_time_s": 150.0,
-            "eval_interval_steps": BUDGET // 2, "eval_episodes": 64,
+            "eval_interval_steps": HALF_WAY, "eval_episodes": 64,
             "final_eval_episodes": 64,
             "checkpoint_interval": 20, "torch_threads": 1},
 }
@@ -69,7 +70,7 @@ def test_smoke_training_learns_and_exports(tmp_path, capsys):
     assert meta["evaluation"]["episodes"] == 64
     curve = meta["training"]["curve"]  # the time-to-quality curve travels with the bundle
     # Evaluated on the env-step schedule: at the start, half way and at the end.
-    assert [row["env_steps"] for row in curve] == [0, BUDGET // 2, BUDGET]
+    assert [row["env_steps"] for row in curve] == [0, HALF_WAY, BUDGET]
     assert meta["training"]["raw_env_steps_per_s"] > 0  # the machine's baseline travels too
     assert 0.0 < meta["training"]["update_share"] < 1.0
     assert meta["training"]["selected"]["env_steps"] in {row["env_steps"] for row in curve}
