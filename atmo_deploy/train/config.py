@@ -155,8 +155,8 @@ class PPOConfig:
     horizon: int = 32
     """Control steps per environment per update (released: 24)."""
     num_epochs: int = 5
-    """Passes over each batch (released: 5; 4 before the overlapped loop became the default,
-    where a fifth epoch costs no wall time because the update hides behind the collection)."""
+    """Passes over each batch (released: 5). The sequential loop used 4; with the overlapped
+    update a fifth costs no wall time, because the update hides behind the collection."""
     num_minibatches: int = 2
     """Minibatches per pass (released: 4)."""
     learning_rate: float = 1e-3
