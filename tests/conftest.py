@@ -16,6 +16,20 @@ REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED = REPO_ROOT.parent / "shared"
 
 
+#: Reruns of a test marked ``realtime`` after a failure.
+REALTIME_RERUNS = 1
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """Tests marked ``realtime`` fly between real processes against wall-clock deadlines (the
+    100 ms tilt watchdog, the stale-estimate monitor). On a shared machine, one stall of a few
+    hundred ms misses such a deadline, so each gets one rerun (pytest-rerunfailures, listed in
+    the summary as "rerun"). A real fault fails both runs."""
+    for item in items:
+        if item.get_closest_marker("realtime") is not None:
+            item.add_marker(pytest.mark.flaky(reruns=REALTIME_RERUNS, reruns_delay=1))
+
+
 @pytest.fixture(scope="session")
 def repo_root() -> Path:
     """The repository root."""

@@ -18,6 +18,8 @@ from atmo_deploy.bench.results import COLUMNS
 from atmo_deploy.bench.runners import BenchConditions, run_policy_grid
 from atmo_deploy.vehicle import default_vehicle
 
+pytestmark = pytest.mark.realtime
+
 SHIPPED = Path(__file__).resolve().parents[2] / "policies" / "atmo"
 
 

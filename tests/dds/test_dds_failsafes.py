@@ -20,7 +20,10 @@ from atmo_deploy.runtime.safety import SafetyLimits
 from atmo_deploy.runtime.sequence import FlightSequence, FlyConfig
 from atmo_deploy.vehicle import load_vehicle
 
-pytestmark = pytest.mark.skipif(not POLICY.is_file(), reason=f"no shipped policy at {POLICY}")
+pytestmark = [
+    pytest.mark.realtime,
+    pytest.mark.skipif(not POLICY.is_file(), reason=f"no shipped policy at {POLICY}"),
+]
 STALL_S = 1.0
 
 

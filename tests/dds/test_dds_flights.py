@@ -28,7 +28,10 @@ from atmo_deploy.runtime.links.dds import DdsLink
 RELAXED = ("--stale-limit-ms", "300")
 CUT_START_S, CUT_END_S = 8.0, 11.0
 
-pytestmark = pytest.mark.skipif(not POLICY.is_file(), reason=f"no shipped policy at {POLICY}")
+pytestmark = [
+    pytest.mark.realtime,
+    pytest.mark.skipif(not POLICY.is_file(), reason=f"no shipped policy at {POLICY}"),
+]
 
 
 def _command(tmp_path: Path, *extra: str) -> list[str]:

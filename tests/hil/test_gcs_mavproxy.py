@@ -22,6 +22,8 @@ from pathlib import Path
 import pytest
 from hil_harness import HOLD_MODE, PeerClient, running_emulator
 
+pytestmark = pytest.mark.realtime
+
 POSCTL_MODE = 196608
 MAVPROXY = Path(sys.executable).with_name("mavproxy.py")
 

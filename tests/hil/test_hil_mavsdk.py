@@ -2,10 +2,13 @@
 
 import time
 
+import pytest
 from hil_harness import running_emulator
 from mavsdk import ComponentType, Configuration, Mavsdk
 from mavsdk.plugins.action import Action, ActionResult
 from mavsdk.plugins.telemetry import FlightMode, LandedState, Telemetry
+
+pytestmark = pytest.mark.realtime
 
 SPEED = 4.0
 

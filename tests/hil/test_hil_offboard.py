@@ -3,9 +3,12 @@ offboard-loss failsafe, against the real emulator process over UDP."""
 
 import math
 
+import pytest
 from hil_harness import HOLD_MODE, OFFBOARD_MODE, Client, running_emulator
 
 from atmo_deploy.vehicle import load_model, load_vehicle, static_hover_trim
+
+pytestmark = pytest.mark.realtime
 
 SPEED = 2.0
 LOSS_TIMEOUT_S = 0.5

@@ -12,6 +12,8 @@ from review_helpers import POLICY, REPO, tool, write_hover_log
 from atmo_deploy.review.flight import load_flight
 from atmo_deploy.review.metadata import file_hash
 
+pytestmark = pytest.mark.realtime
+
 SECTIONS = ("header", "timelines", "timeline-position", "timeline-attitude", "timeline-tilt",
             "timeline-motors", "timeline-timing", "timeline-events", "sysid", "video")
 

@@ -7,7 +7,11 @@ import os
 import subprocess
 import sys
 
+import pytest
+
 from atmo_deploy.flightlog import TOPICS, read_flight_log
+
+pytestmark = pytest.mark.realtime
 
 
 def test_mpc_flies_through_the_same_loop(tmp_path):

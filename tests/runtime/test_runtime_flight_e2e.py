@@ -33,8 +33,11 @@ RELAXED = ("--stale-limit-ms", "300")
 #: test checks that the cut does fall in offboard.
 CUT_START_S, CUT_END_S = 8.0, 11.0
 
-pytestmark = pytest.mark.skipif(not POLICY.is_file(),
-                                reason=f"no shipped policy at {POLICY} (atmo-train issue)")
+pytestmark = [
+    pytest.mark.realtime,
+    pytest.mark.skipif(not POLICY.is_file(),
+                       reason=f"no shipped policy at {POLICY} (atmo-train issue)"),
+]
 
 
 def _command(tmp_path: Path, *extra: str, speed: float = SPEED,

@@ -9,7 +9,11 @@ import sys
 import time
 from pathlib import Path
 
+import pytest
+
 from atmo_deploy.flightlog import TOPICS, read_flight_log
+
+pytestmark = pytest.mark.realtime
 
 
 def _children(pid: int) -> list[int]:

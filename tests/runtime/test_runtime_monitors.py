@@ -30,6 +30,8 @@ from atmo_deploy.runtime.safety import SafetyLimits
 from atmo_deploy.runtime.sequence import FlightSequence, FlyConfig
 from atmo_deploy.vehicle import load_vehicle
 
+pytestmark = pytest.mark.realtime
+
 VEHICLE = load_vehicle(None)
 #: Vehicle seconds per wall second of the stand-in: 100 ms of vehicle time (the stale-estimate
 #: limit) must stay well above a scheduling hiccup of this shared 2-core machine.

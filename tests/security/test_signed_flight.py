@@ -31,7 +31,10 @@ REPO = Path(__file__).resolve().parents[2]
 POLICY = REPO / "policies" / "atmo" / "policy.onnx"
 SPEED = 2.0
 
-pytestmark = pytest.mark.skipif(not POLICY.is_file(), reason=f"no shipped policy at {POLICY}")
+pytestmark = [
+    pytest.mark.realtime,
+    pytest.mark.skipif(not POLICY.is_file(), reason=f"no shipped policy at {POLICY}"),
+]
 
 
 class Attacker(threading.Thread):

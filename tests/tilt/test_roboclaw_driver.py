@@ -23,6 +23,8 @@ from atmo_deploy.runtime.tilt.roboclaw import (
     parse_tilt_spec,
 )
 
+pytestmark = pytest.mark.realtime
+
 
 def test_duty_mapping_is_the_papers():
     # int(127 |v|) of 127, capped at 126; v < 0 forward (positive duty), v > 0 backward
@@ -255,4 +257,5 @@ def test_fly_tilt_home_homes_then_returns_to_flight():
         # held at the flight soft limit (1.3 deg, looking 0.67 deg ahead at full rate), short of
         # the mechanism's end at 0.8 deg
         assert 0.8 < degrees(arm.angle_rad) < 2.5
-        assert abs(reading.angle_rad - arm.angle_rad) < math.radians(0.3)
+        # the arm may still be moving: the reading is held against the truth at its own stamp
+        assert abs(reading.angle_rad - arm.truth_at(reading.received_s)) < math.radians(0.3)

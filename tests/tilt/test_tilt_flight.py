@@ -22,7 +22,10 @@ from tilt_flight import POLICY, Emulator, fly_command
 
 from atmo_deploy.flightlog import TOPICS, read_flight_log
 
-pytestmark = pytest.mark.skipif(not POLICY.is_file(), reason=f"no shipped policy at {POLICY}")
+pytestmark = [
+    pytest.mark.realtime,
+    pytest.mark.skipif(not POLICY.is_file(), reason=f"no shipped policy at {POLICY}"),
+]
 
 ENV = dict(os.environ, MAVLINK20="1")
 

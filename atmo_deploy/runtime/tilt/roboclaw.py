@@ -410,6 +410,29 @@ class _Watchdog:
         self.controller.close()
 
 
+class _CommandPipe:
+    """The runtime's JSON lines on the watchdog's stdin."""
+
+    def __init__(self, fd: int) -> None:
+        self.fd = fd
+        self.pending = b""
+
+    def take(self, watchdog: _Watchdog, timeout_s: float) -> bool:
+        """Wait up to ``timeout_s`` (s) for commands and hand each to ``watchdog``, then apply
+        the duty; False when the pipe closed."""
+        readable, _, _ = select.select([self.fd], [], [], timeout_s)
+        if not readable:
+            return True
+        data = os.read(self.fd, 65536)
+        if not data:
+            return False
+        *lines, self.pending = (self.pending + data).split(b"\n")
+        for line in lines:
+            watchdog.command(json.loads(line))
+        watchdog.apply(time.perf_counter())
+        return True
+
+
 def _serve(arguments: dict[str, Any]) -> int:
     """The watchdog process: JSON lines in on stdin, out on stdout."""
     config = RoboClawConfig(**arguments["config"])
@@ -436,23 +459,17 @@ def _serve(arguments: dict[str, Any]) -> int:
         emit({"error": str(error)})
         watchdog.controller.close()
         return 2
-    stdin = sys.stdin.fileno()
-    pending = b""
+    commands = _CommandPipe(sys.stdin.fileno())
     next_poll = time.perf_counter()
     try:
         while not stopping and os.getppid() == parent:
-            readable, _, _ = select.select([stdin], [], [],
-                                           max(0.0, next_poll - time.perf_counter()))
-            if readable:
-                data = os.read(stdin, 65536)
-                if not data:
-                    break  # the runtime is gone (exit, crash, SIGKILL): stop the arm
-                pending += data
-                *lines, pending = pending.split(b"\n")
-                for line in lines:
-                    watchdog.command(json.loads(line))
-                watchdog.apply(time.perf_counter())
+            if not commands.take(watchdog, max(0.0, next_poll - time.perf_counter())):
+                break  # the runtime is gone (exit, crash, SIGKILL): stop the arm
             if time.perf_counter() >= next_poll:
+                # what the pipe already holds first: a stall of this process (a loaded
+                # machine) must not look like a silent runtime to the watchdog
+                if not commands.take(watchdog, 0.0):
+                    break
                 watchdog.poll()
                 next_poll = max(next_poll + config.poll_period_s, time.perf_counter())
     finally:
