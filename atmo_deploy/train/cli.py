@@ -189,12 +189,57 @@ def _compare(argv: list[str]) -> int:
     return 0
 
 
+def _approach(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="atmo-train approach", description="How policies reach their touchdown tilt: mean "
+        "tilt, descent speed and base height before the first wheel contact, by thrust band, "
+        "on randomised episodes with pushes (the quality bar's task).")
+    parser.add_argument("--policy", action="append", required=True,
+                        help="bundle directory, policy.onnx or .pt (repeat to compare)")
+    parser.add_argument("--episodes", type=int, default=512)
+    parser.add_argument("--window", type=float, default=1.5,
+                        help="seconds before the first wheel contact (default 1.5)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
+    parser.add_argument("--randomization", help="randomization.yaml (default: paper ranges)")
+    parser.add_argument("--figure", help="write the profiles here (PNG)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    args = parser.parse_args(argv)
+    if args.episodes < 1:
+        raise AtmoError("--episodes must be at least 1")
+    if not 0.0 < args.window <= 4.0:
+        raise AtmoError(f"--window {args.window} s: expected more than 0 and at most 4 s")
+
+    from atmo_deploy.policy import load_policy
+    from atmo_deploy.train.approach import approach_profile, approach_table, plot_approach
+    from atmo_deploy.train.evaluate import EvalSpec
+
+    vehicle = load_vehicle(args.vehicle)
+    ranges = _ranges(args.randomization, vehicle)
+    spec = EvalSpec(episodes=args.episodes, seed=args.seed)
+    profiles = [approach_profile(load_policy(path), vehicle, spec, ranges, args.window,
+                                 name=path) for path in args.policy]
+    if args.figure:
+        plot_approach(profiles, args.figure)
+    if args.json:
+        print(json.dumps({"profiles": [p.as_dict() for p in profiles],
+                          "figure": args.figure}))
+        return 0
+    for profile in profiles:
+        print("\n".join(approach_table(profile)))
+    if args.figure:
+        print(f"figure: {args.figure}")
+    return 0
+
+
 def _main(argv: list[str] | None) -> int:
     args = list(sys.argv[1:] if argv is None else argv)
     if args and args[0] == "eval":
         return _eval(args[1:])
     if args and args[0] == "compare":
         return _compare(args[1:])
+    if args and args[0] == "approach":
+        return _approach(args[1:])
     if args and args[0] == "sweep":
         from atmo_deploy.scale.train_sweep import sweep
 

@@ -102,6 +102,7 @@ class Step:
         terms: scaled reward terms by name, (N,) each.
         wheel_contact, base_contact: (N,) ground contact of any wheel / of the base.
         tilt_rad, vertical_velocity, distance_xy: (N,) at the end of the step (before a reset).
+        height_m: (N,) base height (m, ENU z) at the end of the step (before a reset).
         time_s: (N,) episode time at the end of the step (s).
         first_contact: (N,) a wheel has touched down in this episode (before a reset).
         touchdown_tilt_rad, touchdown_speed, touchdown_distance: (N,) at the first wheel
@@ -119,6 +120,7 @@ class Step:
     tilt_rad: np.ndarray
     vertical_velocity: np.ndarray
     distance_xy: np.ndarray
+    height_m: np.ndarray
     time_s: np.ndarray
     first_contact: np.ndarray
     touchdown_tilt_rad: np.ndarray
@@ -361,7 +363,7 @@ class AtmoEnv:
             policy_obs=self._policy_obs, critic_obs=self._critic_obs, reward=reward,
             terminated=terminated, truncated=truncated, terms=terms, wheel_contact=wheel,
             base_contact=base, tilt_rad=tilt.copy(), vertical_velocity=velocity[:, 2].copy(),
-            distance_xy=distance, time_s=self.steps * self.dt,
+            distance_xy=distance, height_m=position[:, 2].copy(), time_s=self.steps * self.dt,
             first_contact=inputs.first_contact, touchdown_tilt_rad=inputs.touchdown_tilt_rad,
             touchdown_speed=inputs.touchdown_speed, touchdown_distance=inputs.touchdown_distance,
         )

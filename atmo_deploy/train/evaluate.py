@@ -44,7 +44,7 @@ import torch
 from atmo_deploy.landing import LandingOutcome, TouchdownTracker
 from atmo_deploy.train.config import EnvConfig, RewardConfig
 from atmo_deploy.train.domain import DomainRanges, default_ranges
-from atmo_deploy.train.env import AtmoEnv, disturbance_model
+from atmo_deploy.train.env import AtmoEnv, EpisodeSpec, Step, disturbance_model
 from atmo_deploy.vehicle import NUM_ROTORS, Vehicle
 
 PolicyFn = Callable[[np.ndarray], np.ndarray]
@@ -100,11 +100,13 @@ class EvalResult:
         outcome: per-episode landing outcome (:class:`atmo_deploy.landing.LandingOutcome`).
         terminated: (n,) the episode ended early.
         summary: the aggregate figures of ``atmo-train eval --json``.
+        episodes: what was flown (start states, pushes and each episode's parameters).
     """
 
     outcome: LandingOutcome
     terminated: np.ndarray
     summary: dict[str, Any]
+    episodes: EpisodeSpec
 
 
 def as_policy_fn(policy: Any) -> PolicyFn:
@@ -150,7 +152,7 @@ def summarize(outcome: LandingOutcome) -> dict[str, Any]:
     }
 
 
-def _episodes(env: AtmoEnv, spec: EvalSpec, vehicle: Vehicle) -> Any:
+def _episodes(env: AtmoEnv, spec: EvalSpec, vehicle: Vehicle) -> EpisodeSpec:
     n = spec.episodes
     episodes = env.sample_episodes(n)
     d = episodes.domain
@@ -196,7 +198,8 @@ def mean_step_reward(policy: Any, vehicle: Vehicle, env_config: EnvConfig,
 
 
 def evaluate(policy: Any, vehicle: Vehicle, spec: EvalSpec, env_config: EnvConfig | None = None,
-             ranges: DomainRanges | None = None) -> EvalResult:
+             ranges: DomainRanges | None = None,
+             on_step: Callable[[Step], None] | None = None) -> EvalResult:
     """Run ``spec.episodes`` deterministic episodes of ``policy`` on ``vehicle``.
 
     Args:
@@ -207,6 +210,8 @@ def evaluate(policy: Any, vehicle: Vehicle, spec: EvalSpec, env_config: EnvConfi
             ``push`` and ``observation_noise`` are taken from ``spec``, ``tilt_rate_min`` from
             a bundle's metadata).
         ranges: randomisation ranges (default: the paper's around ``vehicle``).
+        on_step: called with every control step's :class:`~atmo_deploy.train.env.Step` (all
+            episodes; the ones that ended keep being stepped), e.g. to record trajectories.
     """
     run = as_policy_fn(policy)
     base = env_config or EnvConfig()
@@ -219,7 +224,8 @@ def evaluate(policy: Any, vehicle: Vehicle, spec: EvalSpec, env_config: EnvConfi
     env = AtmoEnv(vehicle, config, RewardConfig(), ranges or default_ranges(vehicle),
                   seed=spec.seed,
                   disturbance=disturbance_model(config).given() if explicit else None)
-    env.reset(np.arange(spec.episodes), _episodes(env, spec, vehicle))
+    episodes = _episodes(env, spec, vehicle)
+    env.reset(np.arange(spec.episodes), episodes)
     tracker = TouchdownTracker(spec.episodes)
     ended = np.zeros(spec.episodes, dtype=bool)
     obs, _ = env.observations()
@@ -228,9 +234,12 @@ def evaluate(policy: Any, vehicle: Vehicle, spec: EvalSpec, env_config: EnvConfi
         tracker.update(step.time_s, step.wheel_contact, step.base_contact, step.tilt_rad,
                        step.vertical_velocity, step.distance_xy, step.terminated & ~ended)
         ended |= step.terminated
+        if on_step is not None:
+            on_step(step)
         obs = step.policy_obs
     outcome = tracker.outcome()
-    return EvalResult(outcome=outcome, terminated=outcome.terminated, summary=summarize(outcome))
+    return EvalResult(outcome=outcome, terminated=outcome.terminated, summary=summarize(outcome),
+                      episodes=episodes)
 
 
 def edge_evaluations(policy: Any, vehicle: Vehicle, spec: EvalSpec, ranges: DomainRanges
