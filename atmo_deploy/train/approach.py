@@ -24,8 +24,8 @@ from atmo_deploy.train.env import Step
 from atmo_deploy.train.evaluate import EvalSpec, evaluate
 from atmo_deploy.vehicle import Vehicle
 
-#: Bands of the episode's mean thrust coefficient over the nominal one (low, high; high
-#: inclusive in the last band): the weak-motor, nominal and strong-motor episodes.
+#: Bands [low, high) of the episode's mean thrust coefficient over the nominal one: the
+#: weak-motor, nominal and strong-motor episodes.
 THRUST_BANDS = ((0.0, 0.9), (0.9, 1.1), (1.1, np.inf))
 #: Times before the first wheel contact that ``atmo-train approach`` prints (s).
 TABLE_TIMES_S = (1.0, 0.5, 0.3, 0.2, 0.1, 0.0)
@@ -93,6 +93,14 @@ def _band_label(low: float, high: float) -> str:
     return f"c_T {low:g}-{high:g} x nominal"
 
 
+def _band_mean(track: np.ndarray, rows: np.ndarray, chosen: np.ndarray) -> np.ndarray:
+    """Mean over the ``chosen`` episodes (columns of ``track``, (T, n)) at their ``rows``
+    ((W + 1, k) step indices); NaN for an empty band."""
+    if chosen.size == 0:
+        return np.full(rows.shape[0], np.nan)
+    return track[rows, chosen[None, :]].mean(axis=1)
+
+
 def approach_profile(policy: Any, vehicle: Vehicle, spec: EvalSpec, ranges: DomainRanges,
                      window_s: float = 1.5, name: str | None = None) -> ApproachProfile:
     """Fly ``spec``'s deterministic episodes and average each thrust band's approach over the
@@ -112,26 +120,16 @@ def approach_profile(policy: Any, vehicle: Vehicle, spec: EvalSpec, ranges: Doma
     ratio = (result.episodes.domain.thrust_coefficient.mean(axis=1)
              / float(np.mean(vehicle.effective_thrust_coefficient)))
     offsets = np.arange(window, -1, -1)
-    tracks = {key: np.array(values) for key, values in
-              (("tilt", recorder.tilt), ("descent", recorder.descent),
-               ("height", recorder.height))}
+    tilt, descent, height = (np.array(track) for track in
+                             (recorder.tilt, recorder.descent, recorder.height))
     bands = []
-    for index, (low, high) in enumerate(THRUST_BANDS):
-        last = index == len(THRUST_BANDS) - 1
-        chosen = np.flatnonzero(usable & (ratio >= low) & ((ratio <= high) if last else
-                                                            (ratio < high)))
+    for low, high in THRUST_BANDS:
+        chosen = np.flatnonzero(usable & (ratio >= low) & (ratio < high))
         rows = first[chosen][None, :] - offsets[:, None]  # (W + 1, k)
-
-        def mean(track: np.ndarray, rows: np.ndarray = rows,
-                 chosen: np.ndarray = chosen) -> np.ndarray:
-            if chosen.size == 0:
-                return np.full(offsets.size, np.nan)
-            return track[rows, chosen[None, :]].mean(axis=1)
-
         bands.append(ApproachBand(label=_band_label(low, high), episodes=int(chosen.size),
-                                  tilt_deg=mean(tracks["tilt"]),
-                                  descent_speed=mean(tracks["descent"]),
-                                  height_m=mean(tracks["height"])))
+                                  tilt_deg=_band_mean(tilt, rows, chosen),
+                                  descent_speed=_band_mean(descent, rows, chosen),
+                                  height_m=_band_mean(height, rows, chosen)))
     return ApproachProfile(policy=name or str(policy), time_before_s=offsets * period,
                            bands=tuple(bands))
 
