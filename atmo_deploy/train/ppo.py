@@ -14,6 +14,7 @@ import torch
 from rsl_rl.algorithms import PPO
 from rsl_rl.env import VecEnv
 from rsl_rl.models import MLPModel
+from rsl_rl.modules import GaussianDistribution
 from rsl_rl.storage import RolloutStorage
 from tensordict import TensorDict
 
@@ -68,13 +69,42 @@ class RslVecEnv(VecEnv):
                 torch.from_numpy(dones.astype(np.float32)).to(self.device), extras)
 
 
-def build_ppo(venv: RslVecEnv, cfg: PPOConfig) -> PPO:
-    """rsl_rl PPO with separate actor and critic MLPs (ELU), per :class:`PPOConfig`."""
+class SeededGaussian(GaussianDistribution):
+    """rsl_rl's state-independent Gaussian, sampling from its own ``torch.Generator``.
+
+    The overlapped loop's collector acts with it while the update thread draws from torch's
+    global generator (minibatch permutations, the update's own samples). With one shared
+    generator the two threads' draws interleave as the scheduler runs them, and a seeded run
+    is not repeatable; with this one each thread has its own stream.
+    """
+
+    def __init__(self, output_dim: int, seed: int, device: str = "cpu", **kwargs) -> None:
+        super().__init__(output_dim, **kwargs)
+        self.generator = torch.Generator(device=device)
+        self.generator.manual_seed(seed)
+
+    def sample(self) -> torch.Tensor:
+        """A draw of the raw action (the distribution's units) from :attr:`generator`."""
+        normal = self._distribution
+        noise = torch.randn(normal.loc.shape, generator=self.generator,
+                            dtype=normal.loc.dtype, device=normal.loc.device)
+        return normal.loc + normal.scale * noise
+
+
+def build_ppo(venv: RslVecEnv, cfg: PPOConfig, sampling_seed: int | None = None) -> PPO:
+    """rsl_rl PPO with separate actor and critic MLPs (ELU), per :class:`PPOConfig`.
+
+    With ``sampling_seed`` the actor samples its actions from a generator of its own
+    (:class:`SeededGaussian`) instead of torch's global one.
+    """
     obs = venv.get_observations()
+    distribution = {"class_name": GaussianDistribution, "init_std": cfg.init_std,
+                    "std_type": "log"}
+    if sampling_seed is not None:
+        distribution |= {"class_name": SeededGaussian, "seed": sampling_seed,
+                         "device": str(venv.device)}
     actor = MLPModel(obs, OBS_GROUPS, "actor", contract.ACTION_SIZE, list(cfg.actor_hidden),
-                     "elu", cfg.obs_normalization,
-                     {"class_name": "GaussianDistribution", "init_std": cfg.init_std,
-                      "std_type": "log"})
+                     "elu", cfg.obs_normalization, distribution)
     critic = MLPModel(obs, OBS_GROUPS, "critic", 1, list(cfg.critic_hidden), "elu",
                       cfg.obs_normalization)
     with torch.no_grad():

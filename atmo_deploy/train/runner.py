@@ -174,16 +174,18 @@ class SequentialIterations:
         """Nothing to stop."""
 
 
-def iteration_loop(alg: Any, venv: RslVecEnv, ppo: PPOConfig
+def iteration_loop(alg: Any, venv: RslVecEnv, ppo: PPOConfig, seed: int = 0
                    ) -> SequentialIterations | OverlappedIterations:
-    """The training loop's body for ``ppo``: overlapped (``ppo.overlap_update``) or not."""
-    return OverlappedIterations(alg, venv, ppo) if ppo.overlap_update \
+    """The training loop's body for ``ppo``: overlapped (``ppo.overlap_update``, its
+    collector's actions drawn from a generator seeded with ``seed``) or not."""
+    return OverlappedIterations(alg, venv, ppo, seed) if ppo.overlap_update \
         else SequentialIterations(alg, venv)
 
 
 class OverlappedIterations:
     """PPO iterations whose update runs on a second thread while the next rollout is collected
-    (``ppo.overlap_update``).
+    (``ppo.overlap_update``). The collector draws its actions from a generator of its own,
+    seeded with ``seed``, so a seeded run repeats whatever the two threads' timing.
 
     A collector (a second rsl_rl ``PPO`` with its own actor, critic and storage) acts with a
     copy of the learner's policy and value function taken before each update, so the rollout
@@ -196,10 +198,10 @@ class OverlappedIterations:
     learner alone is checkpointed and evaluated.
     """
 
-    def __init__(self, learner: Any, venv: RslVecEnv, ppo: PPOConfig) -> None:
+    def __init__(self, learner: Any, venv: RslVecEnv, ppo: PPOConfig, seed: int = 0) -> None:
         self.learner = learner
         self.venv = venv
-        self.collector = build_ppo(venv, ppo)
+        self.collector = build_ppo(venv, ppo, sampling_seed=seed)
         self.collector.train_mode()
         self.pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="ppo-update")
         self.weight_max = ppo.overlap_weight_max
@@ -330,7 +332,7 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
         else last["wall_s"] + run.eval_interval_s)
     obs = venv.get_observations()
     alg.train_mode()
-    loop = iteration_loop(alg, venv, config.ppo)
+    loop = iteration_loop(alg, venv, config.ppo, seed)
     while True:
         wall = time.perf_counter() - start
         due = state["env_steps"] >= next_eval if by_steps else wall >= next_eval

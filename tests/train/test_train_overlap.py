@@ -3,6 +3,8 @@ policy from before the previous update collected, re-anchored at the learner (it
 advantages, its policy's log-probabilities, importance weights), and the learner alone
 learns."""
 
+import time
+
 import torch
 
 from atmo_deploy.train.config import config_from_dict
@@ -86,3 +88,37 @@ def test_overlapped_update_trains_on_the_rollout_of_the_policy_before_it():
             torch.testing.assert_close(weighted, storage.advantages * weight.clamp(max=2.0))
     finally:
         loop.close()
+
+
+def learner_after(iterations: int, update_delay_s: float) -> dict[str, torch.Tensor]:
+    """The learner's actor weights after ``iterations`` overlapped iterations from seed 0, with
+    each update held back ``update_delay_s`` before it starts (its draws then come after the
+    whole rollout's instead of among them)."""
+    vehicle = load_vehicle(None)
+    torch.manual_seed(0)
+    venv = RslVecEnv(AtmoEnv(vehicle, CONFIG.env, CONFIG.reward, default_ranges(vehicle), seed=0))
+    learner = build_ppo(venv, CONFIG.ppo)
+    learner.train_mode()
+    loop = OverlappedIterations(learner, venv, CONFIG.ppo, seed=0)
+    update = loop._update
+
+    def held_back():
+        time.sleep(update_delay_s)
+        return update()
+
+    loop._update = held_back
+    try:
+        obs = venv.get_observations()
+        for _ in range(iterations):
+            obs = loop(obs, HORIZON).obs
+    finally:
+        loop.close()
+    return {k: v.clone() for k, v in learner.actor.state_dict().items()}
+
+
+def test_a_seeded_overlapped_run_repeats_whatever_the_threads_timing():
+    # The collector samples from its own generator, so the update thread's draws from torch's
+    # global one (minibatch permutations) cannot interleave with its actions differently.
+    prompt, late = learner_after(3, 0.0), learner_after(3, 0.15)
+    for name, weights in prompt.items():
+        torch.testing.assert_close(weights, late[name], rtol=0, atol=0, msg=name)

@@ -56,9 +56,10 @@ def test_smoke_training_learns_and_exports(tmp_path, capsys):
     before = mean_step_reward(untrained, VEHICLE, env, config.reward, RANGES, 150, seed=7)
     after = mean_step_reward(str(run / "policy"), VEHICLE, env, config.reward, RANGES, 150,
                              seed=7)
-    # Untrained: about -0.075 per step (it crashes, -2 each time). Measured gains after the 100
-    # updates (2026-12-17): the default overlapped loop +0.020 for seeds 1-3 (one update of lag
-    # costs early), the sequential loop +0.029 for seed 1; the test asks for three quarters.
+    # Untrained: about -0.075 per step (it crashes, -2 each time). After the 100 updates: +0.022
+    # for seed 1 (2026-12-24; a seeded run repeats exactly, whatever the load, since the
+    # overlapped collector samples from its own generator; before that the threads' timing
+    # moved it between +0.013 and +0.020). The test asks for two thirds of it.
     assert after > before + 0.015, (before, after)
     for name in ("config.yaml", "curve.csv", "checkpoint.pt", "policy/policy.onnx",
                  "policy/policy.pt", "policy/policy.json"):
