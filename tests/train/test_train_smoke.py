@@ -20,12 +20,12 @@ from atmo_deploy.vehicle import load_vehicle, save_vehicle
 VEHICLE = load_vehicle(None)
 RANGES = default_ranges(VEHICLE)
 UPDATES = 100
-# env-steps: 101 rollouts of 256 environments x 16 steps, since the default overlapped loop's
+# env-steps: 101 rollouts of 128 environments x 16 steps, since the default overlapped loop's
 # first iteration collects two (the first update needs one to train on).
-BUDGET = 256 * 16 * (UPDATES + 1)
-HALF_WAY = 256 * 16 * 51  # the periodic evaluations: here and at the budget's end
+BUDGET = 128 * 16 * (UPDATES + 1)
+HALF_WAY = 128 * 16 * 51  # the periodic evaluations: here and at the budget's end
 SMOKE = {
-    "env": {"num_envs": 256},
+    "env": {"num_envs": 128},
     "ppo": {"horizon": 16},
     "run": {"max_env_steps": BUDGET, "max_wall_time_s": 150.0,
             "eval_interval_steps": HALF_WAY, "eval_episodes": 64,
@@ -56,11 +56,12 @@ def test_smoke_training_learns_and_exports(tmp_path, capsys):
     before = mean_step_reward(untrained, VEHICLE, env, config.reward, RANGES, 150, seed=7)
     after = mean_step_reward(str(run / "policy"), VEHICLE, env, config.reward, RANGES, 150,
                              seed=7)
-    # Untrained: about -0.075 per step (it crashes, -2 each time). After the 100 updates: +0.022
-    # for seed 1 (2026-12-24; a seeded run repeats exactly, whatever the load, since the
-    # overlapped collector samples from its own generator; before that the threads' timing
-    # moved it between +0.013 and +0.020). The test asks for two thirds of it.
-    assert after > before + 0.015, (before, after)
+    # Untrained: about -0.075 per step (it crashes, -2 each time). After the 100 updates: +0.018
+    # for seed 1 (2026-12-24; 256 environments gave +0.022 in a third more time). A seeded run
+    # repeats exactly, whatever the load, since the overlapped collector samples from its own
+    # generator; before that the threads' timing moved the gain by a third. The test asks for
+    # two thirds of it.
+    assert after > before + 0.012, (before, after)
     for name in ("config.yaml", "curve.csv", "checkpoint.pt", "policy/policy.onnx",
                  "policy/policy.pt", "policy/policy.json"):
         assert (run / name).exists(), name
