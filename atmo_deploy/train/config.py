@@ -112,14 +112,15 @@ class RewardConfig:
     distance_linear: float = -0.5
     """Departure: dt * d_xy (m), so that landing off-centre keeps costing until the end (the
     exp kernel above is flat beyond about 0.5 m)."""
-    descending: float = 0.30
-    """dt * exp(-(v_z + target)^2 / 0.25) before contact, dt after."""
+    descending: float = 1.5
+    """dt * exp(-(v_z + target)^2 / 0.25) before contact, dt after (released 0.30; five times
+    that since session 11, the braking descent: docs/training.md)."""
     descent_speed: float = 0.5
     """Target descent speed far from the ground (m/s; released 0.5)."""
-    descent_slowdown: float = 1.0
+    descent_slowdown: float = 0.75
     """Departure: near the ground the target is this (1/s) x base height, so the vehicle slows
     before touchdown; a large value (e.g. 1e6) gives the released constant target."""
-    descent_speed_min: float = 0.15
+    descent_speed_min: float = 0.25
     """Lowest target descent speed near the ground (m/s)."""
     tilt: float = 0.40
     """dt * exp(-(tilt - pi/2)^2 / tilt_width) (2db3e793: 0.40, HEAD: 0.80 times a height gate)."""

@@ -40,10 +40,10 @@ reward:
   impulse: -1.0
   distance_xy: 0.3
   distance_linear: -0.5
-  descending: 0.3
+  descending: 1.5
   descent_speed: 0.5
-  descent_slowdown: 1.0
-  descent_speed_min: 0.15
+  descent_slowdown: 0.75
+  descent_speed_min: 0.25
   tilt: 0.4
   tilt_width: 1.0
   tilt_height_gate: false
@@ -80,10 +80,10 @@ ppo:
   overlap_update: true
   overlap_weight_max: 2.0
 run:
-  max_env_steps: 20971520
-  max_wall_time_s: 3600
+  max_env_steps: 16416768
+  max_wall_time_s: 9000
   eval_interval_s: 60.0
-  eval_interval_steps: 1048576
+  eval_interval_steps: 999424
   eval_episodes: 256
   final_eval_episodes: 1000
   checkpoint_interval: 50

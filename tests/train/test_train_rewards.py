@@ -63,11 +63,11 @@ def test_task_terms_hand_computed():
     x = inputs()
     np.testing.assert_allclose(rewards.distance_xy(x, CFG), DT * np.exp([-1.0, -2.0]))
     np.testing.assert_allclose(rewards.distance_linear(x, CFG), [DT * 0.25, DT * 0.5])
-    # env 0 has touched down (descending = 1); env 1 hovers at 0.2 m, where the target is
-    # 1/s * 0.2 m = 0.2 m/s: exp(-(0 + .2)^2 / .25).
-    np.testing.assert_allclose(rewards.descending(x, CFG), [DT, DT * math.exp(-0.16)])
-    np.testing.assert_allclose(rewards.descent_target(np.array([2.0, 0.3, 0.05]), CFG),
-                               [0.5, 0.3, 0.15])
+    # env 0 has touched down (descending = 1); env 1 hovers at 0.2 m, where 0.75/s * 0.2 m is
+    # below the floor, so the target is 0.25 m/s: exp(-(0 + .25)^2 / .25).
+    np.testing.assert_allclose(rewards.descending(x, CFG), [DT, DT * math.exp(-0.25)])
+    np.testing.assert_allclose(rewards.descent_target(np.array([2.0, 0.4, 0.05]), CFG),
+                               [0.5, 0.3, 0.25])
     released = RewardConfig(descent_slowdown=1e6)
     np.testing.assert_allclose(rewards.descending(x, released), [DT, DT * math.exp(-1.0)])
     # Width 1 rad^2: exp(0) and exp(-1).
