@@ -20,13 +20,14 @@ from atmo_deploy.vehicle import load_vehicle, save_vehicle
 VEHICLE = load_vehicle(None)
 RANGES = default_ranges(VEHICLE)
 UPDATES = 100
-# env-steps: 101 rollouts of 128 environments x 16 steps, since the default overlapped loop's
-# first iteration collects two (the first update needs one to train on).
-BUDGET = 128 * 16 * (UPDATES + 1)
-HALF_WAY = 128 * 16 * 51  # the periodic evaluations: here and at the budget's end
+NUM_ENVS, HORIZON = 128, 16
+# env-steps: 101 rollouts, since the default overlapped loop's first iteration collects two
+# (the first update needs one to train on).
+BUDGET = NUM_ENVS * HORIZON * (UPDATES + 1)
+HALF_WAY = NUM_ENVS * HORIZON * 51  # the periodic evaluations: here and at the budget's end
 SMOKE = {
-    "env": {"num_envs": 128},
-    "ppo": {"horizon": 16},
+    "env": {"num_envs": NUM_ENVS},
+    "ppo": {"horizon": HORIZON},
     "run": {"max_env_steps": BUDGET, "max_wall_time_s": 150.0,
             "eval_interval_steps": HALF_WAY, "eval_episodes": 64,
             "final_eval_episodes": 64,
@@ -56,11 +57,11 @@ def test_smoke_training_learns_and_exports(tmp_path, capsys):
     before = mean_step_reward(untrained, VEHICLE, env, config.reward, RANGES, 150, seed=7)
     after = mean_step_reward(str(run / "policy"), VEHICLE, env, config.reward, RANGES, 150,
                              seed=7)
-    # Untrained: about -0.075 per step (it crashes, -2 each time). After the 100 updates: +0.018
-    # for seed 1 (2026-12-24; 256 environments gave +0.022 in a third more time). A seeded run
-    # repeats exactly, whatever the load, since the overlapped collector samples from its own
-    # generator; before that the threads' timing moved the gain by a third. The test asks for
-    # two thirds of it.
+    # Untrained: about -0.062 per step (it crashes, -2 each time). After the 100 updates: +0.038
+    # for seed 1 with the braking default reward (2026-12-24; the reward before it gave +0.018,
+    # +0.022 on 256 environments). A seeded run repeats exactly, whatever the load, since the
+    # overlapped collector samples from its own generator; before that the threads' timing
+    # moved the gain by a third. The test asks for a third of today's gain.
     assert after > before + 0.012, (before, after)
     for name in ("config.yaml", "curve.csv", "checkpoint.pt", "policy/policy.onnx",
                  "policy/policy.pt", "policy/policy.json"):
