@@ -25,8 +25,12 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install --quiet -e '.[dev,ray]'
 	touch $(STAMP)
 
+# Two pytest workers: one flies the wall-clock tests one after another, the other computes
+# (tests/conftest.py); TEST_WORKERS=0 runs the suite in one process.
+TEST_WORKERS ?= 2
+
 test: $(STAMP)
-	$(LOOPBACK) $(PY) -m pytest -q --durations=15 tests
+	$(LOOPBACK) $(PY) -m pytest -q -n $(TEST_WORKERS) --dist loadgroup --durations=15 tests
 
 demo: $(STAMP)
 	$(LOOPBACK) $(PY) -m atmo_deploy.demo
