@@ -30,8 +30,8 @@ FLOOD_S = 2.0
 QUIET_S = 1.0
 RATE_HZ = 10_000
 
-# The flood's rate and the emulator's pace are wall-clock figures: these tests run one at a time
-# beside the other flights, never beside one (tests/conftest.py).
+# The flood's rate and the emulator's pace are wall-clock figures: these tests run in the
+# realtime tests' group, one after another with the flights, never beside one (tests/conftest.py).
 pytestmark = pytest.mark.realtime
 
 
