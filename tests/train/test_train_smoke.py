@@ -2,7 +2,6 @@
 policy, and leave a complete run directory and an evaluable bundle."""
 
 import csv
-import dataclasses
 import json
 
 import torch
@@ -50,7 +49,7 @@ def test_smoke_training_learns_and_exports(tmp_path, capsys):
     assert len(rows) == UPDATES
     # Same task, same seed, deterministic policies: the untrained actor (seed 1) vs the bundle.
     config = config_from_dict(SMOKE)
-    env = dataclasses.replace(config.env, num_envs=128)
+    env = config.env
     torch.manual_seed(1)
     venv = RslVecEnv(AtmoEnv(VEHICLE, env, config.reward, RANGES, seed=1))
     untrained = DeterministicPolicy(build_ppo(venv, config.ppo).get_policy())
