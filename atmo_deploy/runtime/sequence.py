@@ -466,8 +466,14 @@ class FlightSequence:
             self.recorder.event(self.telemetry.clock.now(), kind, detail)
 
     def _pump(self, timeout_s: float = 0.001) -> None:
-        """Receive traffic, run the current activity on each new estimate as soon as it is
-        decoded, then log what arrived; keep the heartbeat."""
+        """Receive what is waiting, run the current activity once on the newest estimate of
+        the batch, then log what arrived; keep the heartbeat.
+
+        Only the newest estimate of a poll is acted on: when the loop fell behind (a CPU
+        stall, a burst), the estimates queued before it are skipped like lost samples instead
+        of being flown one by one, each older than the last (the state age would grow without
+        bound). A batch normally holds one estimate, so this costs no latency.
+        """
         wall = time.perf_counter()
         if wall - self._heartbeat_sent_s >= 1.0 / max(1.0, self.telemetry.clock.rate):
             self.link.send_heartbeat()
@@ -478,16 +484,18 @@ class FlightSequence:
                 self._refresh_tilt(received)
                 self.telemetry.update(event)
                 received.append(event)
-                if isinstance(event, Odometry):
-                    if self._activity is not None and event is self.telemetry.odometry:
-                        self._activity(event)
-                elif isinstance(event, CommandAck):
+                if isinstance(event, CommandAck):
                     self._acks.append(event)
                 elif isinstance(event, LinkFault):
                     self._link_faults.append(event.cause)
                     if self._safety_armed and self._activity is not None:
                         raise FailsafeError(event.cause)  # before any later event acts
             self._refresh_tilt(received)
+            newest = self.telemetry.odometry
+            if self._activity is not None and any(event is newest for event in received):
+                self._loop.stats.skipped_estimates += sum(
+                    isinstance(event, Odometry) and event is not newest for event in received)
+                self._activity(newest)
         finally:
             self._log_received(received)
 

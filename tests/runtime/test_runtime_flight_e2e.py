@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -175,6 +176,41 @@ def test_sigint_in_offboard_fails_safe_then_disarms_once_landed(tmp_path):
     log = read_flight_log(tmp_path / "flight.mcap")
     kinds = [m["kind"] for _, m in log.messages(TOPICS.events)]
     assert "failsafe" in kinds
+
+
+def test_a_stalled_runtime_acts_on_the_newest_estimate_and_still_lands(tmp_path):
+    # SIGSTOP the runtime for 60 ms of wall time in offboard (120 ms of vehicle time at 2x:
+    # about 12 ODOMETRY queue up on its socket), as a CPU stall of the companion computer would.
+    # On waking it must fly the newest estimate, not the queued ones one by one.
+    process = subprocess.Popen(_command(tmp_path, "--stale-limit-ms", "500"),
+                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                               env=dict(os.environ, MAVLINK20="1"))
+    lines = []
+    try:
+        for line in process.stdout:
+            lines.append(line)
+            if "offboard:" in line:
+                time.sleep(0.2)
+                process.send_signal(signal.SIGSTOP)
+                time.sleep(0.06)
+                process.send_signal(signal.SIGCONT)
+                break
+        rest, _ = process.communicate(timeout=120)
+    finally:
+        if process.poll() is None:
+            process.kill()
+            process.wait()
+    stdout = "".join(lines) + rest
+    assert process.returncode == 0, stdout
+    report = json.loads((tmp_path / "report.json").read_text())
+    _assert_landed(report, stdout)
+    assert report["skipped_estimates"] >= 4, stdout
+    assert "estimates skipped" in stdout
+    # The stall is one gap in the ticks, not a burst of ticks on ever staler estimates (the
+    # queued ones, 20 ms apart: ages of about 120, 100, 80, 60 ms). A tick the stop caught
+    # between receipt and send is the one that may be old.
+    ages = read_flight_log(tmp_path / "flight.mcap").arrays(TOPICS.loop_timing, "state_age_ms")
+    assert np.count_nonzero(ages > 50.0) <= 1, np.sort(ages)[-5:]
 
 
 @pytest.mark.parametrize("model", ["policy.onnx", "policy.pt"])
