@@ -466,13 +466,14 @@ class FlightSequence:
             self.recorder.event(self.telemetry.clock.now(), kind, detail)
 
     def _pump(self, timeout_s: float = 0.001) -> None:
-        """Receive what is waiting, run the current activity once on the newest estimate of
-        the batch, then log what arrived; keep the heartbeat.
+        """Receive what is waiting, run the current activity on each new estimate of the
+        batch, then log what arrived; keep the heartbeat.
 
-        Only the newest estimate of a poll is acted on: when the loop fell behind (a CPU
-        stall, a burst), the estimates queued before it are skipped like lost samples instead
-        of being flown one by one, each older than the last (the state age would grow without
-        bound). A batch normally holds one estimate, so this costs no latency.
+        An estimate more than a control period older than the newest one of the batch is
+        skipped like a lost sample: when the loop fell behind (a CPU stall, a burst), the
+        queued estimates are not flown one by one, each staler than the last (the state age
+        would grow without bound). A batch normally holds one or two estimates, all within a
+        period, so the tick schedule and its latency are those of a loop that keeps up.
         """
         wall = time.perf_counter()
         if wall - self._heartbeat_sent_s >= 1.0 / max(1.0, self.telemetry.clock.rate):
@@ -480,22 +481,27 @@ class FlightSequence:
             self._heartbeat_sent_s = wall
         received: list[LinkEvent] = []
         try:
-            for event in self.link.poll(timeout_s):
+            batch = list(self.link.poll(timeout_s))
+            stamps = [event.time_us for event in batch if isinstance(event, Odometry)]
+            fresh_us = max(stamps, default=0) - round(self._loop.schedule.period_s * 1e6)
+            for event in batch:
                 self._refresh_tilt(received)
                 self.telemetry.update(event)
                 received.append(event)
-                if isinstance(event, CommandAck):
+                if isinstance(event, Odometry):
+                    if self._activity is None or event is not self.telemetry.odometry:
+                        continue
+                    if event.time_us < fresh_us:
+                        self._loop.stats.skipped_estimates += 1
+                    else:
+                        self._activity(event)
+                elif isinstance(event, CommandAck):
                     self._acks.append(event)
                 elif isinstance(event, LinkFault):
                     self._link_faults.append(event.cause)
                     if self._safety_armed and self._activity is not None:
                         raise FailsafeError(event.cause)  # before any later event acts
             self._refresh_tilt(received)
-            newest = self.telemetry.odometry
-            if self._activity is not None and any(event is newest for event in received):
-                self._loop.stats.skipped_estimates += sum(
-                    isinstance(event, Odometry) and event is not newest for event in received)
-                self._activity(newest)
         finally:
             self._log_received(received)
 
