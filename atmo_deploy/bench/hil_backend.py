@@ -181,13 +181,26 @@ def run_hil(args: argparse.Namespace, controllers: list[str], conditions: list[s
         reports = _fly_all(flights, args.ray, bar.update)
     rows = [_row(controller, condition, float(angles[i]), float(magnitudes[i]), report)
             for (controller, condition, i), report in zip(plan, reports, strict=True)]
+    every = [*zip([f"{c}-calib" for c in controllers], calibrations, strict=True),
+             *((flight.name, report) for flight, report in zip(flights, reports, strict=True))]
     config = {"grid": args.grid, "backend": "hil",
               "pushes": [[float(a), float(m)] for a, m in zip(angles, magnitudes, strict=True)],
               "speed": args.hil_speed, "stale_limit_ms": args.hil_stale_limit_ms,
               "handover_s": handovers, "policy": args.policy,
               "vehicle": args.vehicle or "ATMO defaults", "ray": args.ray,
+              "flights": {name: _loop_figures(report) for name, report in every},
               "wall_s": time.perf_counter() - started}
     return rows, config
+
+
+#: What the summary keeps of each flight's landing report: why a flight failed, and whether
+#: its control loop kept pace with the emulator (state age, ticks, estimates skipped).
+LOOP_FIGURES = ("success", "failsafe", "offboard_start_s", "offboard_s", "ticks",
+                "skipped_estimates", "state_age_ms_p50", "tick_ms_p99", "inference_us_p99")
+
+
+def _loop_figures(report: dict) -> dict:
+    return {key: report.get(key) for key in LOOP_FIGURES}
 
 
 def _push_scenario(handover_s: float, force_flu: np.ndarray, condition: str) -> dict:

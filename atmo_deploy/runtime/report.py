@@ -28,8 +28,8 @@ class LoopStats:
         tick_ms: state received -> command sent (wall ms).
         inference_us: controller ``act`` time (wall µs).
         state_age_ms: age of the state used when the command left (vehicle ms).
-        skipped_estimates: estimates never acted on because one more than a control period
-            newer had arrived in the same poll (the loop had fallen behind).
+        skipped_estimates: estimates never acted on because one more than two control
+            periods newer had arrived in the same poll (the loop had fallen behind).
     """
 
     tick_ms: list[float] = field(default_factory=list)
@@ -63,7 +63,7 @@ class FlightReport:
         inference_us_p50, inference_us_p99: controller time per tick (wall µs).
         state_age_ms_p50: age of the state used (vehicle ms).
         ticks: control ticks run.
-        skipped_estimates: estimates skipped because one more than a control period newer
+        skipped_estimates: estimates skipped because one more than two control periods newer
             was already waiting (the loop fell behind: a CPU stall, a burst of traffic); each
             is a lost sample.
         controller: controller name.
@@ -148,7 +148,7 @@ class FlightReport:
             lines.append(f"  failsafe latency   {self.failsafe_latency_ms:.0f} ms of vehicle time")
         if self.skipped_estimates:
             lines.append(f"  loop behind        {self.skipped_estimates} estimates skipped "
-                         "(a period or more behind the newest)")
+                         "(over two periods behind the newest)")
         if self.rejected_messages:
             lines.append("  rejected messages  " + ", ".join(
                 f"{reason} {count}" for reason, count in self.rejected_messages.items()))

@@ -60,6 +60,10 @@ from atmo_deploy.vehicle import Vehicle, load_model, static_hover_trim
 #: Python's GIL hand-over interval during a flight (s; default 5 ms): the flight-log thread
 #: must not keep the control loop waiting for the interpreter that long.
 GIL_SWITCH_INTERVAL_S = 0.0002
+#: A loop that fell behind still ticks on queued estimates up to this many control periods
+#: older than the newest one (a catch-up tick acts on a state no staler than the observation
+#: delays of training, up to 2 steps); older ones are skipped.
+CATCH_UP_PERIODS = 2
 
 
 @dataclass(frozen=True)
@@ -469,11 +473,11 @@ class FlightSequence:
         """Receive what is waiting, run the current activity on each new estimate of the
         batch, then log what arrived; keep the heartbeat.
 
-        An estimate more than a control period older than the newest one of the batch is
-        skipped like a lost sample: when the loop fell behind (a CPU stall, a burst), the
-        queued estimates are not flown one by one, each staler than the last (the state age
-        would grow without bound). A batch normally holds one or two estimates, all within a
-        period, so the tick schedule and its latency are those of a loop that keeps up.
+        An estimate more than :data:`CATCH_UP_PERIODS` control periods older than the newest
+        one of the batch is skipped like a lost sample: when the loop fell behind (a CPU
+        stall, a burst), the queued estimates are not flown one by one, each staler than the
+        last (the state age would grow without bound). A batch normally holds one or two
+        estimates, so the tick schedule is that of a loop that keeps up.
         """
         wall = time.perf_counter()
         if wall - self._heartbeat_sent_s >= 1.0 / max(1.0, self.telemetry.clock.rate):
@@ -483,7 +487,8 @@ class FlightSequence:
         try:
             batch = list(self.link.poll(timeout_s))
             stamps = [event.time_us for event in batch if isinstance(event, Odometry)]
-            fresh_us = max(stamps, default=0) - round(self._loop.schedule.period_s * 1e6)
+            fresh_us = max(stamps, default=0) - round(
+                CATCH_UP_PERIODS * self._loop.schedule.period_s * 1e6)
             for event in batch:
                 self._refresh_tilt(received)
                 self.telemetry.update(event)

@@ -111,6 +111,7 @@ def test_compare_needs_results(tmp_path):
     assert "no summary.json or results.csv" in result.stderr
 
 
+@pytest.mark.skipif(not (SHIPPED / "policy.json").exists(), reason="no shipped policy")
 def test_hil_backend_flies_a_push_through_the_emulator_and_reports_the_gap(tmp_path,
                                                                             ray_address):
     out = tmp_path / "hil"
@@ -118,7 +119,11 @@ def test_hil_backend_flies_a_push_through_the_emulator_and_reports_the_gap(tmp_p
     # leaves a process unscheduled for about 100 ms (docs/runtime.md).
     # --ray: both flights (calibration, then the push), each an emulator + runtime pair, run as
     # Ray tasks on the session's local instance (a HIL campaign in small); at twice real time.
-    result = _bench("disturbance", "--controller", "mpc", "--backend", "hil", "--grid", "2x2",
+    # The shipped policy flies (0.3 ms a tick): the MPC's 5-10 ms solves leave no margin in the
+    # 10 ms of wall time a tick has at 2x when another test shares the two cores (it hit the
+    # speed envelope there); the MPC flies the emulator at real time in its own tests.
+    result = _bench("disturbance", "--controller", "rl", "--policy", str(SHIPPED),
+                    "--backend", "hil", "--grid", "2x2",
                     "--subset", "1", "--hil-stale-limit-ms", "300", "--hil-speed", "2",
                     "--ray", ray_address,
                     "--quiet", "-o", str(out))
@@ -131,10 +136,14 @@ def test_hil_backend_flies_a_push_through_the_emulator_and_reports_the_gap(tmp_p
     assert summary["config"]["backend"] == "hil"
     assert summary["config"]["stale_limit_ms"] == 300.0
     assert summary["config"]["ray"] == ray_address
+    flights = summary["config"]["flights"]
+    assert set(flights) == {"rl-calib", "rl-nominal-0"}
+    assert all(f["ticks"] > 100 and f["state_age_ms_p50"] < 40.0 for f in flights.values()), \
+        flights
     gap = summary["gap_hil_minus_mujoco"]
     assert len(gap["pushes"]) == 1
     # The smallest push: both paths land, and the emulated flight (EKF, MAVLink latency)
     # lands within 0.5 m/s and 0.3 m of the MuJoCo benchmark.
-    assert gap["success_agreement"] == 1.0, (rows, gap)
+    assert gap["success_agreement"] == 1.0, (gap, summary["config"]["flights"])
     assert abs(gap["touchdown_speed_mean_abs"]) < 0.5, gap
     assert abs(gap["final_distance_mean_abs"]) < 0.3, gap

@@ -207,10 +207,11 @@ def test_a_stalled_runtime_acts_on_the_newest_estimate_and_still_lands(tmp_path)
     assert report["skipped_estimates"] >= 4, stdout
     assert "estimates skipped" in stdout
     # The stall is one gap in the ticks, not a burst of ticks on ever staler estimates (the
-    # queued ones, 20 ms apart: ages of about 120, 100, 80, 60 ms). A tick the stop caught
-    # between receipt and send is the one that may be old.
+    # queued ones, 20 ms apart: ages of about 120, 100, 80, 60 ms); the catch-up ticks act on
+    # states at most two periods (40 ms) behind the newest. A tick the stop caught between
+    # receipt and send is the one that may be older.
     ages = read_flight_log(tmp_path / "flight.mcap").arrays(TOPICS.loop_timing, "state_age_ms")
-    assert np.count_nonzero(ages > 50.0) <= 1, np.sort(ages)[-5:]
+    assert np.count_nonzero(ages > 65.0) <= 1, np.sort(ages)[-5:]
 
 
 @pytest.mark.parametrize("model", ["policy.onnx", "policy.pt"])
