@@ -194,9 +194,9 @@ def run_hil(args: argparse.Namespace, controllers: list[str], conditions: list[s
 
 
 #: What the summary keeps of each flight's landing report: why a flight failed, and whether
-#: its control loop kept pace with the emulator (state age, ticks, estimates skipped).
+#: its control loop kept pace with the emulator (state age, ticks run and skipped).
 LOOP_FIGURES = ("success", "failsafe", "offboard_start_s", "offboard_s", "ticks",
-                "skipped_estimates", "state_age_ms_p50", "tick_ms_p99", "inference_us_p99")
+                "skipped_ticks", "state_age_ms_p50", "tick_ms_p99", "inference_us_p99")
 
 
 def _loop_figures(report: dict) -> dict:

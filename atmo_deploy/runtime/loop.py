@@ -49,6 +49,15 @@ class TickSchedule:
                           state_time_s + self.period_s - TICK_TOLERANCE_S)
         return True
 
+    def would_tick(self, state_times_s: list[float]) -> list[int]:
+        """Indices of the states (stamps in s, increasing) that would each start a tick if
+        they were acted on one after another; the schedule does not advance."""
+        saved = self.next_s
+        try:
+            return [i for i, stamp in enumerate(state_times_s) if self.due(stamp)]
+        finally:
+            self.next_s = saved
+
 
 class ControllerFaultError(Exception):
     """The controller returned an invalid command (the message is the failsafe cause)."""

@@ -28,14 +28,14 @@ class LoopStats:
         tick_ms: state received -> command sent (wall ms).
         inference_us: controller ``act`` time (wall µs).
         state_age_ms: age of the state used when the command left (vehicle ms).
-        skipped_estimates: estimates never acted on because one more than two control
-            periods newer had arrived in the same poll (the loop had fallen behind).
+        skipped_ticks: ticks not run because a newer estimate in the same poll started a
+            later one (the loop had fallen behind).
     """
 
     tick_ms: list[float] = field(default_factory=list)
     inference_us: list[float] = field(default_factory=list)
     state_age_ms: list[float] = field(default_factory=list)
-    skipped_estimates: int = 0
+    skipped_ticks: int = 0
 
     def add(self, tick_ms: float, inference_us: float, state_age_ms: float) -> None:
         """Record one tick."""
@@ -63,9 +63,9 @@ class FlightReport:
         inference_us_p50, inference_us_p99: controller time per tick (wall µs).
         state_age_ms_p50: age of the state used (vehicle ms).
         ticks: control ticks run.
-        skipped_estimates: estimates skipped because one more than two control periods newer
-            was already waiting (the loop fell behind: a CPU stall, a burst of traffic); each
-            is a lost sample.
+        skipped_ticks: ticks skipped because a newer estimate that starts a later tick was
+            already waiting (the loop fell behind: a CPU stall, a burst of traffic); each is
+            a lost sample.
         controller: controller name.
         dry_run: True when nothing was armed.
         landed_by: "controller", "failsafe" or None (did not land / dry run).
@@ -91,7 +91,7 @@ class FlightReport:
     inference_us_p99: float | None = None
     state_age_ms_p50: float | None = None
     ticks: int = 0
-    skipped_estimates: int = 0
+    skipped_ticks: int = 0
     controller: str = ""
     dry_run: bool = False
     landed_by: str | None = None
@@ -103,7 +103,7 @@ class FlightReport:
     def add_loop_stats(self, stats: LoopStats) -> None:
         """Fill the timing percentiles from the loop's measurements."""
         self.ticks = len(stats.tick_ms)
-        self.skipped_estimates = stats.skipped_estimates
+        self.skipped_ticks = stats.skipped_ticks
         self.tick_ms_p50 = _percentile(stats.tick_ms, 50)
         self.tick_ms_p99 = _percentile(stats.tick_ms, 99)
         self.inference_us_p50 = _percentile(stats.inference_us, 50)
@@ -146,9 +146,9 @@ class FlightReport:
         ]
         if self.failsafe_latency_ms is not None:
             lines.append(f"  failsafe latency   {self.failsafe_latency_ms:.0f} ms of vehicle time")
-        if self.skipped_estimates:
-            lines.append(f"  loop behind        {self.skipped_estimates} estimates skipped "
-                         "(over two periods behind the newest)")
+        if self.skipped_ticks:
+            lines.append(f"  loop behind        {self.skipped_ticks} ticks skipped (a newer "
+                         "estimate was waiting)")
         if self.rejected_messages:
             lines.append("  rejected messages  " + ", ".join(
                 f"{reason} {count}" for reason, count in self.rejected_messages.items()))

@@ -60,10 +60,6 @@ from atmo_deploy.vehicle import Vehicle, load_model, static_hover_trim
 #: Python's GIL hand-over interval during a flight (s; default 5 ms): the flight-log thread
 #: must not keep the control loop waiting for the interpreter that long.
 GIL_SWITCH_INTERVAL_S = 0.0002
-#: A loop that fell behind still ticks on queued estimates up to this many control periods
-#: older than the newest one (a catch-up tick acts on a state no staler than the observation
-#: delays of training, up to 2 steps); older ones are skipped.
-CATCH_UP_PERIODS = 2
 
 
 @dataclass(frozen=True)
@@ -111,7 +107,17 @@ class _TouchdownError(Exception):
     """The controller's flight ended on the ground."""
 
 
-Activity = Callable[[Odometry], None]
+@dataclass(frozen=True)
+class Activity:
+    """What the sequence does on each control tick, and the schedule of those ticks.
+
+    Attributes:
+        schedule: when ticks are due (vehicle time).
+        on_tick: called with the estimate that starts a tick.
+    """
+
+    schedule: TickSchedule
+    on_tick: Callable[[Odometry], None]
 
 
 class FlightSequence:
@@ -235,7 +241,7 @@ class FlightSequence:
         self._phase("dry-run", f"running {self.controller.name} on live telemetry for "
                     f"{self.config.dry_run_s:.1f} s without arming")
         self._loop.reset()
-        self._activity = self._control
+        self._activity = Activity(self._loop.schedule, self._control)
         self._monitoring = True
         start = self.telemetry.clock.now()
         try:
@@ -291,7 +297,7 @@ class FlightSequence:
         hold = Command(motors=trim, tilt_rate=0.0)
         self._phase("stream", f"streaming the hover trim for {cfg.stream_before_offboard_s:.1f}"
                     " s before offboard")
-        self._activity = lambda odo: self._stream(odo, hold)
+        self._activity = Activity(self._schedule, lambda odo: self._stream(hold))
         start = self.telemetry.clock.now()
         self._wait(lambda: self.telemetry.clock.now() - start >= cfg.stream_before_offboard_s,
                    cfg.stream_before_offboard_s + 5.0, "telemetry stopped while streaming",
@@ -303,12 +309,12 @@ class FlightSequence:
         self._offboard_start_s = self.telemetry.clock.now()
         self.report.offboard_start_s = round(self._offboard_start_s, 3)
         self._loop.reset()
-        self._activity = self._control
+        self._activity = Activity(self._loop.schedule, self._control)
 
     # --------------------------------------------------------------------- activities
-    def _stream(self, odo: Odometry, command: Command) -> None:
+    def _stream(self, command: Command) -> None:
         state = self.telemetry.state()
-        if state is not None and self._schedule.due(odo.time_us * 1e-6):
+        if state is not None:
             time_us = round(state.time_s * 1e6)
             self.tilt.send_tilt_rate(command.tilt_rate, time_us)
             self.link.send_actuators(time_us, command.motors)
@@ -317,8 +323,6 @@ class FlightSequence:
                                       command.tilt_rate)
 
     def _control(self, odo: Odometry) -> None:
-        if not self._loop.schedule.due(odo.time_us * 1e-6):
-            return
         state = self.telemetry.state()
         if state is None:
             return
@@ -375,7 +379,7 @@ class FlightSequence:
             f" down at tilt {self.report.touchdown_tilt_deg or 0.0:.1f} deg")
         self._phase("touchdown", f"{detail}; cutting thrust")
         zero = Command(motors=np.zeros(4), tilt_rate=0.0)
-        self._activity = lambda odo: self._stream(odo, zero)
+        self._activity = Activity(self._schedule, lambda odo: self._stream(zero))
         self._disarm()
         self._activity = None
         self._final_distance()
@@ -470,14 +474,14 @@ class FlightSequence:
             self.recorder.event(self.telemetry.clock.now(), kind, detail)
 
     def _pump(self, timeout_s: float = 0.001) -> None:
-        """Receive what is waiting, run the current activity on each new estimate of the
-        batch, then log what arrived; keep the heartbeat.
+        """Receive what is waiting, run the current activity's tick on the newest estimate
+        that starts one, then log what arrived; keep the heartbeat.
 
-        An estimate more than :data:`CATCH_UP_PERIODS` control periods older than the newest
-        one of the batch is skipped like a lost sample: when the loop fell behind (a CPU
-        stall, a burst), the queued estimates are not flown one by one, each staler than the
-        last (the state age would grow without bound). A batch normally holds one or two
-        estimates, so the tick schedule is that of a loop that keeps up.
+        Of the ticks one batch would start, only the last runs: when the loop fell behind (a
+        CPU stall, a burst), the queued estimates are not flown one by one, each staler than
+        the last (the state age would grow without bound); the ticks they would have started
+        are skipped like lost samples, and counted. A batch normally starts one tick or none,
+        so the schedule is that of a loop that keeps up.
         """
         wall = time.perf_counter()
         if wall - self._heartbeat_sent_s >= 1.0 / max(1.0, self.telemetry.clock.rate):
@@ -486,20 +490,15 @@ class FlightSequence:
         received: list[LinkEvent] = []
         try:
             batch = list(self.link.poll(timeout_s))
-            stamps = [event.time_us for event in batch if isinstance(event, Odometry)]
-            fresh_us = max(stamps, default=0) - round(
-                CATCH_UP_PERIODS * self._loop.schedule.period_s * 1e6)
+            activity = self._activity
+            tick_on = None if activity is None else self._last_tick(batch, activity)
             for event in batch:
                 self._refresh_tilt(received)
                 self.telemetry.update(event)
                 received.append(event)
-                if isinstance(event, Odometry):
-                    if self._activity is None or event is not self.telemetry.odometry:
-                        continue
-                    if event.time_us < fresh_us:
-                        self._loop.stats.skipped_estimates += 1
-                    else:
-                        self._activity(event)
+                if event is tick_on and activity is self._activity:
+                    activity.schedule.due(tick_on.time_us * 1e-6)
+                    activity.on_tick(tick_on)
                 elif isinstance(event, CommandAck):
                     self._acks.append(event)
                 elif isinstance(event, LinkFault):
@@ -509,6 +508,21 @@ class FlightSequence:
             self._refresh_tilt(received)
         finally:
             self._log_received(received)
+
+    def _last_tick(self, batch: list[LinkEvent], activity: Activity) -> Odometry | None:
+        """The estimate of ``batch`` that starts the last of the ticks the batch would start
+        (None: no tick); the earlier ones are counted as skipped."""
+        newest_us = -1 if self.telemetry.odometry is None else self.telemetry.odometry.time_us
+        fresh: list[Odometry] = []
+        for event in batch:
+            if isinstance(event, Odometry) and event.time_us > newest_us:
+                fresh.append(event)
+                newest_us = event.time_us
+        ticks = activity.schedule.would_tick([odo.time_us * 1e-6 for odo in fresh])
+        if not ticks:
+            return None
+        self._loop.stats.skipped_ticks += len(ticks) - 1
+        return fresh[ticks[-1]]
 
     def _refresh_tilt(self, received: list[LinkEvent]) -> None:
         """Fold a new reading of the tilt actuator into the telemetry (and the log)."""

@@ -73,18 +73,17 @@ def _assert_landed(report: dict, stdout: str) -> None:
     assert report["landed_by"] == "controller"
 
 
-def _ticks_scheduled(report: dict) -> float:
-    """Ticks run plus those a stall skipped (two 100 Hz estimates each): the ticks of a loop
-    that kept up."""
-    return report["ticks"] + report["skipped_estimates"] / 2
+def _ticks_scheduled(report: dict) -> int:
+    """Ticks run plus those a stall skipped: the ticks of a loop that kept up."""
+    return report["ticks"] + report["skipped_ticks"]
 
 
 def test_nominal_landing_of_the_shipped_policy(tmp_path):
     code, report, stdout = _fly(tmp_path, *RELAXED)
     assert code == 0, stdout
     _assert_landed(report, stdout)
-    # the loop ran at the policy's 50 Hz of vehicle time; where the shared cores stalled it for
-    # more than two periods it skipped the queued estimates (100 Hz: two per tick not run)
+    # the loop ran at the policy's 50 Hz of vehicle time (where the shared cores stalled it, it
+    # skipped the ticks of the queued estimates)
     assert _ticks_scheduled(report) == pytest.approx(report["offboard_s"] / 0.02, rel=0.1)
     assert report["tick_ms_p50"] is not None and report["inference_us_p50"] > 0.0
     log = read_flight_log(tmp_path / "flight.mcap")
@@ -211,14 +210,13 @@ def test_a_stalled_runtime_acts_on_the_newest_estimate_and_still_lands(tmp_path)
     assert process.returncode == 0, stdout
     report = json.loads((tmp_path / "report.json").read_text())
     _assert_landed(report, stdout)
-    assert report["skipped_estimates"] >= 4, stdout
-    assert "estimates skipped" in stdout
+    assert report["skipped_ticks"] >= 3, stdout
+    assert "ticks skipped" in stdout
     # The stall is one gap in the ticks, not a burst of ticks on ever staler estimates (the
-    # queued ones, 20 ms apart: ages of about 120, 100, 80, 60 ms); the catch-up ticks act on
-    # states at most two periods (40 ms) behind the newest. A tick the stop caught between
-    # receipt and send is the one that may be older.
+    # queued ones, 20 ms apart: ages of about 120, 100, 80, 60 ms); the tick after it acts on
+    # the newest estimate. A tick the stop caught between receipt and send may be older.
     ages = read_flight_log(tmp_path / "flight.mcap").arrays(TOPICS.loop_timing, "state_age_ms")
-    assert np.count_nonzero(ages > 65.0) <= 1, np.sort(ages)[-5:]
+    assert np.count_nonzero(ages > 50.0) <= 1, np.sort(ages)[-5:]
 
 
 @pytest.mark.parametrize("model", ["policy.onnx", "policy.pt"])
