@@ -19,6 +19,7 @@ from pathlib import Path
 import pytest
 import yaml
 from conftest import POLICY, loopback_env
+from flight_process import fly_until_offboard
 
 from atmo_deploy.flightlog import TOPICS, read_flight_log
 from atmo_deploy.px4 import topics as px4_topics
@@ -122,23 +123,10 @@ def test_offboard_mode_loss_on_the_vehicle_starts_its_failsafe_and_it_lands(dds_
 
 
 def test_sigint_in_offboard_lands_and_disarms(tmp_path):
-    process = subprocess.Popen(_command(tmp_path, "--sim", "--speed", "2", *RELAXED),
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env=loopback_env())
-    lines = []
-    try:
-        for line in process.stdout:
-            lines.append(line)
-            if "offboard:" in line:
-                process.send_signal(signal.SIGINT)
-                break
-        rest, _ = process.communicate(timeout=120)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    output = "".join(lines) + rest
-    assert process.returncode == 1, output
+    code, output = fly_until_offboard(_command(tmp_path, "--sim", "--speed", "2", *RELAXED),
+                                      loopback_env(),
+                                      lambda process: process.send_signal(signal.SIGINT))
+    assert code == 1, output
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["failsafe"] == "SIGINT received"
     assert report["landed_by"] == "failsafe"

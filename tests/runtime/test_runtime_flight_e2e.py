@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from flight_process import fly_until_offboard
 from runtime_helpers import POLICY_DIR
 
 from atmo_deploy.flightlog import TOPICS, read_flight_log
@@ -158,23 +159,10 @@ def test_telemetry_cut_fails_safe_within_150_ms_and_the_vehicle_lands_itself(tmp
 
 
 def test_sigint_in_offboard_fails_safe_then_disarms_once_landed(tmp_path):
-    process = subprocess.Popen(_command(tmp_path, *RELAXED), stdout=subprocess.PIPE,
-                               stderr=subprocess.STDOUT, text=True,
-                               env=dict(os.environ, MAVLINK20="1"))
-    lines = []
-    try:
-        for line in process.stdout:
-            lines.append(line)
-            if "offboard:" in line:
-                process.send_signal(signal.SIGINT)
-                break
-        rest, _ = process.communicate(timeout=120)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    stdout = "".join(lines) + rest
-    assert process.returncode == 1, stdout
+    code, stdout = fly_until_offboard(_command(tmp_path, *RELAXED),
+                                      dict(os.environ, MAVLINK20="1"),
+                                      lambda process: process.send_signal(signal.SIGINT))
+    assert code == 1, stdout
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["failsafe"] == "SIGINT received"
     assert report["landed_by"] == "failsafe"
@@ -188,26 +176,15 @@ def test_a_stalled_runtime_acts_on_the_newest_estimate_and_still_lands(tmp_path)
     # SIGSTOP the runtime for 60 ms of wall time in offboard (120 ms of vehicle time at 2x:
     # about 12 ODOMETRY queue up on its socket), as a CPU stall of the companion computer would.
     # On waking it must fly the newest estimate, not the queued ones one by one.
-    process = subprocess.Popen(_command(tmp_path, "--stale-limit-ms", "500"),
-                               stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                               env=dict(os.environ, MAVLINK20="1"))
-    lines = []
-    try:
-        for line in process.stdout:
-            lines.append(line)
-            if "offboard:" in line:
-                time.sleep(0.2)
-                process.send_signal(signal.SIGSTOP)
-                time.sleep(0.06)
-                process.send_signal(signal.SIGCONT)
-                break
-        rest, _ = process.communicate(timeout=120)
-    finally:
-        if process.poll() is None:
-            process.kill()
-            process.wait()
-    stdout = "".join(lines) + rest
-    assert process.returncode == 0, stdout
+    def stall(process: subprocess.Popen) -> None:
+        time.sleep(0.2)
+        process.send_signal(signal.SIGSTOP)
+        time.sleep(0.06)
+        process.send_signal(signal.SIGCONT)
+
+    code, stdout = fly_until_offboard(_command(tmp_path, "--stale-limit-ms", "500"),
+                                      dict(os.environ, MAVLINK20="1"), stall)
+    assert code == 0, stdout
     report = json.loads((tmp_path / "report.json").read_text())
     _assert_landed(report, stdout)
     assert report["skipped_ticks"] >= 3, stdout
