@@ -53,6 +53,17 @@ def test_tick_schedule_runs_every_second_sample_and_never_ticks_early_after_loss
     assert [t for t in lossy if schedule.due(t)] == [0.0, 0.03, 0.05, 0.07]
 
 
+def test_would_tick_probes_a_batch_without_advancing_the_schedule():
+    schedule = TickSchedule(0.02)
+    assert schedule.due(0.0)  # next tick due at 0.02 s
+    queued = [0.01, 0.02, 0.03, 0.04, 0.05, 0.06, 0.07]  # a stall: 70 ms of 100 Hz estimates
+    assert schedule.would_tick(queued) == [1, 3, 5]  # 0.02, 0.04, 0.06 would each tick
+    assert schedule.would_tick(queued) == [1, 3, 5]  # and nothing moved
+    assert schedule.due(0.06)  # the runtime ticks on the last of them only
+    assert not schedule.due(0.07)  # then the period holds from it
+    assert schedule.would_tick([0.07]) == []
+
+
 def test_vehicle_clock_estimates_speed_factor_and_extrapolates():
     clock = VehicleClock()
     assert clock.now(5.0) == 0.0 and not clock.synced
