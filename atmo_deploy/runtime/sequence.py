@@ -496,7 +496,7 @@ class FlightSequence:
                 self._refresh_tilt(received)
                 self.telemetry.update(event)
                 received.append(event)
-                if event is tick_on and activity is self._activity:
+                if event is tick_on:
                     activity.schedule.due(tick_on.time_us * 1e-6)
                     activity.on_tick(tick_on)
                 elif isinstance(event, CommandAck):

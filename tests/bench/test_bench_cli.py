@@ -144,6 +144,6 @@ def test_hil_backend_flies_a_push_through_the_emulator_and_reports_the_gap(tmp_p
     assert len(gap["pushes"]) == 1
     # The smallest push: both paths land, and the emulated flight (EKF, MAVLink latency)
     # lands within 0.5 m/s and 0.3 m of the MuJoCo benchmark.
-    assert gap["success_agreement"] == 1.0, (gap, summary["config"]["flights"])
+    assert gap["success_agreement"] == 1.0, (gap, flights)
     assert abs(gap["touchdown_speed_mean_abs"]) < 0.5, gap
     assert abs(gap["final_distance_mean_abs"]) < 0.3, gap
