@@ -18,8 +18,6 @@ from atmo_deploy.bench.results import COLUMNS
 from atmo_deploy.bench.runners import BenchConditions, run_policy_grid
 from atmo_deploy.vehicle import default_vehicle
 
-pytestmark = pytest.mark.realtime
-
 SHIPPED = Path(__file__).resolve().parents[2] / "policies" / "atmo"
 
 
@@ -111,6 +109,7 @@ def test_compare_needs_results(tmp_path):
     assert "no summary.json or results.csv" in result.stderr
 
 
+@pytest.mark.realtime  # the only flight here: the others simulate and keep no wall clock
 @pytest.mark.skipif(not (SHIPPED / "policy.json").exists(), reason="no shipped policy")
 def test_hil_backend_flies_a_push_through_the_emulator_and_reports_the_gap(tmp_path,
                                                                             ray_address):

@@ -12,8 +12,6 @@ from review_helpers import POLICY, REPO, tool, write_hover_log
 from atmo_deploy.review.flight import load_flight
 from atmo_deploy.review.metadata import file_hash
 
-pytestmark = pytest.mark.realtime
-
 SECTIONS = ("header", "timelines", "timeline-position", "timeline-attitude", "timeline-tilt",
             "timeline-motors", "timeline-timing", "timeline-events", "sysid", "video")
 
@@ -105,6 +103,7 @@ def test_bad_input_is_one_line_and_writes_nothing(tmp_path, make_input, extra, m
     assert not list(tmp_path.glob("*.htm*")) and not list(tmp_path.glob("*.txt"))
 
 
+@pytest.mark.realtime  # its own flight; the demo-flight tests share one (tests/conftest.py)
 def test_a_dds_flight_reviews_with_the_same_code(tmp_path):
     """fly --link dds against atmo-hil serve --dds: the same page from the DDS link's log."""
     pytest.importorskip("cyclonedds")
