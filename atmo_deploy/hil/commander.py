@@ -8,13 +8,16 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from atmo_deploy.hil.ekf import Estimate
 from atmo_deploy.hil.position_controller import PositionController, PositionSetpoint, yaw_of
 from atmo_deploy.px4.modes import FlightMode, LandedState
 from atmo_deploy.px4.params import ParamStore
+
+if TYPE_CHECKING:  # annotations only: the EKF (filterpy, ~1 s to import) loads with the emulator
+    from atmo_deploy.hil.ekf import Estimate
 
 # MAV_RESULT
 ACCEPTED = 0

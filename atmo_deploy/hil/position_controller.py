@@ -13,18 +13,21 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import mujoco
 import numpy as np
 
 from atmo_deploy.frames import quat_to_euler_zyx
-from atmo_deploy.hil.ekf import Estimate
 from atmo_deploy.hil.rotations import conjugate, cross, from_matrix, multiply, rotation_matrix
 from atmo_deploy.vehicle import (
     Vehicle,
     allocation_matrix,
     composite_inertia,
 )
+
+if TYPE_CHECKING:  # annotations only: the EKF (filterpy, ~1 s to import) loads with the emulator
+    from atmo_deploy.hil.ekf import Estimate
 
 
 @dataclass(frozen=True)
