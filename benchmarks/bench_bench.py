@@ -83,8 +83,11 @@ def run() -> list[dict]:
              "value": wall, "unit": "s", "target": "< 120",
              "note": ", ".join(f"{k} {v:.1f} s" for k, v in summary["config"]["wall_s"].items())}]
     for key, entry in summary["results"].items():
+        up_to = entry["recovered_up_to_cT"]
+        every = "no push" if up_to is None else f"every push up to {up_to:g} c_T"
+        speed = entry["touchdown_speed_mean"]
+        touchdown = "no touchdown" if speed is None else f"touchdown {speed:.2f} m/s mean"
         rows.append({"area": "bench", "metric": f"{key}: success / recovered",
                      "value": f"{entry['success_rate']:.0%} / {entry['recovered_rate']:.0%}",
-                     "unit": "", "note": f"recovered up to {entry['recovered_up_to_cT']} c_T, "
-                                         f"touchdown {entry['touchdown_speed_mean']} m/s mean"})
+                     "unit": "", "note": f"{every} recovered, {touchdown}"})
     return rows + sweep_scaling()
