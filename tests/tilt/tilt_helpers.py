@@ -44,8 +44,11 @@ class BenchArm:
         self.arm.close()
 
     def truth_at(self, wall_s: float) -> float:
-        """The true tilt (rad) nearest to wall time ``wall_s``."""
-        return min(self.arm.history, key=lambda sample: abs(sample[0] - wall_s))[1]
+        """The true tilt (rad) at wall time ``wall_s``: the arm holds each step's angle until
+        its next step, so this is the last step at or before ``wall_s`` (a reading stamped
+        just before a step cannot hold that step's angle)."""
+        held = [angle for stamp, angle in self.arm.history if stamp <= wall_s]
+        return held[-1] if held else self.arm.history[0][1]
 
 
 def degrees(angle_rad: float) -> float:
