@@ -3,6 +3,7 @@ flight (the flights use the whole emulator)."""
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
 
@@ -47,8 +48,9 @@ class BenchArm:
         """The true tilt (rad) at wall time ``wall_s``: the arm holds each step's angle until
         its next step, so this is the last step at or before ``wall_s`` (a reading stamped
         just before a step cannot hold that step's angle)."""
-        held = [angle for stamp, angle in self.arm.history if stamp <= wall_s]
-        return held[-1] if held else self.arm.history[0][1]
+        history = self.arm.history
+        index = bisect.bisect_right(history, wall_s, key=lambda sample: sample[0])
+        return history[max(index - 1, 0)][1]
 
 
 def degrees(angle_rad: float) -> float:
