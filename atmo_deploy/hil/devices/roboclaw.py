@@ -382,12 +382,14 @@ class KinematicArm:
     def _run(self) -> None:
         low, high = self.device.tilt_range_rad
         start = last = time.perf_counter()
-        while not self._stop.is_set():
+        rate = self.device.tilt_rate(0.0, self.angle_rad)
+        while not self._stop.wait(self.step_s):
             now = time.perf_counter()
-            rate = self.device.tilt_rate(now - start, self.angle_rad)
             step = min(now - last, 10 * self.step_s)  # wall time, so a late thread keeps pace
             self.angle_rad = min(max(self.angle_rad + rate * self.rate_limit_rad_s * step, low),
                                  high)
+            # the controller sees the arm where this step left it, and the duty it returns
+            # drives the next step (its encoder never lags the arm by a step)
+            rate = self.device.tilt_rate(now - start, self.angle_rad)
             self.history.append((now, self.angle_rad))
             last = now
-            time.sleep(self.step_s)
