@@ -60,6 +60,10 @@ from atmo_deploy.vehicle import Vehicle, load_model, static_hover_trim
 #: Python's GIL hand-over interval during a flight (s; default 5 ms): the flight-log thread
 #: must not keep the control loop waiting for the interpreter that long.
 GIL_SWITCH_INTERVAL_S = 0.0002
+#: After a failsafe landing, how long a vehicle that has disarmed itself is given to report its
+#: landed state (vehicle s): PX4 streams it at 1 Hz (EXTENDED_SYS_STATE), apart from the armed
+#: flag, so the disarm can arrive first.
+LANDED_STATE_AFTER_DISARM_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -439,13 +443,18 @@ class FlightSequence:
         self._phase("landing", f"waiting for the vehicle to land in {mode.name}")
         signals_seen = self.signals.count
         resent = [time.perf_counter()]
+        disarmed_at: list[float] = []
 
         def landed() -> bool:
             status = self.telemetry.status
             if status.mode is not mode and status.armed and time.perf_counter() - resent[0] > 0.5:
                 self._request_mode(mode)  # the ACK may have been lost
                 resent[0] = time.perf_counter()
-            return (status.landed is LandedState.ON_GROUND or not status.armed
+            if not status.armed and not disarmed_at:
+                disarmed_at.append(self.telemetry.clock.now())
+            disarmed_long = (bool(disarmed_at) and self.telemetry.clock.now() - disarmed_at[0]
+                             > LANDED_STATE_AFTER_DISARM_S)
+            return (status.landed is LandedState.ON_GROUND or disarmed_long
                     or self.signals.count > signals_seen)
 
         try:
