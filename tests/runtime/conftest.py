@@ -21,11 +21,13 @@ def fake_px4() -> Iterator[Callable[..., int]]:
 
     def start(speed: float = 3.0, heartbeat_until: float | None = None,
               odometry_hz: float = 100.0, offboard_drift: float = 0.0,
-              rc_handover_off_at: float | None = None, boot_time: float = 0.0) -> int:
+              rc_handover_off_at: float | None = None, boot_time: float = 0.0,
+              landed_state_lag: float = 0.0) -> int:
         port = free_udp_port()
         args = [sys.executable, str(HERE / "runtime_fake_px4.py"), str(port), "--speed",
                 str(speed), "--odometry-hz", str(odometry_hz), "--offboard-drift",
-                str(offboard_drift), "--boot-time", str(boot_time)]
+                str(offboard_drift), "--boot-time", str(boot_time), "--landed-state-lag",
+                str(landed_state_lag)]
         if rc_handover_off_at is not None:
             args += ["--rc-handover-off-at", str(rc_handover_off_at)]
         if heartbeat_until is not None:

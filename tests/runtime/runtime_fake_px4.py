@@ -32,7 +32,7 @@ class FakePx4:
 
     def __init__(self, port: int, speed: float, heartbeat_until: float,
                  odometry_hz: float, offboard_drift: float, rc_off_at: float,
-                 boot_time: float) -> None:
+                 boot_time: float, landed_state_lag: float = 0.0) -> None:
         self.conn = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1,
                                                source_component=1)
         self.speed, self.heartbeat_until, self.odometry_hz = speed, heartbeat_until, odometry_hz
@@ -43,6 +43,7 @@ class FakePx4:
         self.last = boot_time
         self.next_odometry = self.next_slow = boot_time
         self.rc_off_at += boot_time
+        self.landed_state_lag, self.on_ground_from = landed_state_lag, 0.0
         self.heartbeat_until += boot_time
 
     def step(self) -> None:
@@ -56,8 +57,9 @@ class FakePx4:
             self.v_north = self.drift
         elif self.armed and self.mode == LAND:
             self.z_up = max(0.0, self.z_up - 0.5 * dt)
-            if self.z_up <= 0.0:
+            if self.z_up <= 0.0:  # disarms at once; the landed state may follow later
                 self.armed, self.mode = False, HOLD
+                self.on_ground_from = now + self.landed_state_lag
         if self.mode != OFFBOARD:
             self.v_north = 0.0
         self.north += self.v_north * dt
@@ -89,7 +91,8 @@ class FakePx4:
                                    else MAV.MAV_STATE_STANDBY)
             health = MAV.MAV_SYS_STATUS_PREARM_CHECK
             mav.sys_status_send(health, health, health, 0, 16000, -1, 100, 0, 0, 0, 0, 0, 0)
-            mav.extended_sys_state_send(0, MAV.MAV_LANDED_STATE_ON_GROUND if self.z_up <= 0.0
+            on_ground = self.z_up <= 0.0 and now >= self.on_ground_from
+            mav.extended_sys_state_send(0, MAV.MAV_LANDED_STATE_ON_GROUND if on_ground
                                         else MAV.MAV_LANDED_STATE_IN_AIR)
 
     def _answer(self, msg) -> None:
@@ -117,9 +120,13 @@ def main() -> None:
     parser.add_argument("--rc-handover-off-at", type=float, default=math.inf)
     parser.add_argument("--boot-time", type=float, default=0.0,
                         help="vehicle time at start (s); the other times count from it")
+    parser.add_argument("--landed-state-lag", type=float, default=0.0,
+                        help="after landing in Land, report ON_GROUND this long (vehicle s) "
+                             "after the disarm")
     args = parser.parse_args()
     vehicle = FakePx4(args.port, args.speed, args.heartbeat_until, args.odometry_hz,
-                      args.offboard_drift, args.rc_handover_off_at, args.boot_time)
+                      args.offboard_drift, args.rc_handover_off_at, args.boot_time,
+                      args.landed_state_lag)
     while True:
         with contextlib.suppress(OSError):  # nobody listens yet (ICMP port unreachable)
             vehicle.step()

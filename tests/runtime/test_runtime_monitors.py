@@ -110,6 +110,15 @@ def test_bad_controller_output_fails_safe_without_sending_it(fake_px4, tmp_path,
     _assert_failsafe_stopped_stream(log, cause, mode.name)
 
 
+def test_a_vehicle_that_disarms_before_its_landed_state_counts_as_landed(fake_px4, tmp_path):
+    # the HEARTBEAT says disarmed 1 s of vehicle time before EXTENDED_SYS_STATE says ON_GROUND
+    port = fake_px4(speed=FAKE_SPEED, landed_state_lag=1.0)
+    report, log = _fly(port, FailsAfter(10, "nan"), tmp_path)
+    assert report.failsafe is not None and report.failsafe.startswith("bad controller output")
+    assert report.landed_by == "failsafe"
+    _assert_failsafe_stopped_stream(log, "bad controller output")
+
+
 def test_sigterm_in_offboard_fails_safe_lands_and_disarms(fake_px4, tmp_path):
     port = fake_px4(speed=FAKE_SPEED, boot_time=3600.0)  # a vehicle up for an hour
     timer = threading.Timer(4.5, os.kill, (os.getpid(), signal.SIGTERM))  # offboard by then
