@@ -8,6 +8,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from rerun_report import pytest_configure  # noqa: F401  (the first failure of a rerun test)
 
 os.environ.setdefault("MAVLINK20", "1")
 os.environ.setdefault("MPLBACKEND", "Agg")
