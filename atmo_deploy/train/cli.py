@@ -44,6 +44,10 @@ def _train(argv: list[str]) -> int:
                         help="where the networks train (simulation is always on the CPU)")
     parser.add_argument("--resume", action="store_true",
                         help="continue from OUT/checkpoint.pt")
+    parser.add_argument("--from", dest="start_from", metavar="RUN",
+                        help="start OUT as a new segment of the run directory RUN (its "
+                        "networks, optimiser, env-steps and curve, under this --config: a "
+                        "curriculum step); OUT exports the best of its own evaluations")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument("-o", "--output", required=True, help="run directory")
     args = parser.parse_args(argv)
@@ -55,6 +59,9 @@ def _train(argv: list[str]) -> int:
     if (out / CHECKPOINT_FILE).exists() and not args.resume:
         raise AtmoError(f"{out} already holds a run; pass --resume to continue it or choose "
                         "another -o")
+    if args.start_from is not None and not (Path(args.start_from) / CHECKPOINT_FILE).is_file():
+        raise AtmoError(f"--from {args.start_from}: no {CHECKPOINT_FILE} there (a run "
+                        "directory of atmo-train)")
     if args.device == "cuda":
         import torch
 
@@ -65,7 +72,7 @@ def _train(argv: list[str]) -> int:
     ranges = _ranges(args.randomization, vehicle)
     result = train(config, vehicle, ranges, out, seed=args.seed,
                    randomization_source=args.randomization, progress=not args.no_progress,
-                   device=args.device)
+                   device=args.device, start_from=args.start_from)
     e = result.evaluation
     print(f"policy bundle: {result.bundle}")
     print(f"trained {result.env_steps} env steps in {result.wall_s:.0f} s; deterministic eval "

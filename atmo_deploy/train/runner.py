@@ -292,10 +292,14 @@ class OverlappedIterations:
 
 def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: str | Path,
           seed: int = 0, randomization_source: str | None = None, progress: bool = True,
-          device: str = "cpu") -> TrainResult:
+          device: str = "cpu", start_from: str | Path | None = None) -> TrainResult:
     """Train a policy with ``config`` and export the best one into ``out_dir/policy``.
 
-    A run directory holding ``checkpoint.pt`` resumes from it (same config expected).
+    A run directory holding ``checkpoint.pt`` resumes from it (same config expected). Else,
+    with ``start_from`` (a run directory), the run starts as a new segment of that run: its
+    networks, optimiser, env-step count and curve, under this ``config`` (a curriculum step:
+    other rewards, ranges or PPO settings); the exported network is the best of this
+    segment's own evaluations.
     """
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
@@ -303,20 +307,26 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
     torch.manual_seed(seed)
     (out / "config.yaml").write_text(yaml.safe_dump(config.to_dict(), sort_keys=False))
     baseline = raw_step_rate(vehicle, config.env.num_envs, config.env.nthread)
-    (out / "run.yaml").write_text(yaml.safe_dump(
-        {"seed": seed, "randomization": randomization_source or "paper defaults",
-         "device": device, "raw_env_steps_per_s": round(baseline)}, sort_keys=False))
+    checkpoint = out / CHECKPOINT_FILE
+    segment = start_from is not None and not checkpoint.exists()
     env = AtmoEnv(vehicle, config.env, config.reward, ranges, seed=seed)
     venv = RslVecEnv(env, device)
     alg = build_ppo(venv, config.ppo)
     state = {"iteration": 0, "env_steps": 0, "wall_s": 0.0, "best_score": -1.0,
              "best_actor": None, "curve": []}
-    checkpoint = out / CHECKPOINT_FILE
-    if checkpoint.exists():
-        saved = torch.load(checkpoint, weights_only=False, map_location=device)
+    source = Path(start_from) / CHECKPOINT_FILE if segment else checkpoint
+    if source.exists():
+        saved = torch.load(source, weights_only=False, map_location=device)
         alg.load(saved["alg"], None, strict=True)
         state.update(saved["state"])
+        if segment:
+            _start_segment(state, start_from)
         _rescore(state)
+    run_info = {"seed": seed, "randomization": randomization_source or "paper defaults",
+                "device": device, "raw_env_steps_per_s": round(baseline)}
+    if state.get("started_from"):
+        run_info["started_from"] = state["started_from"]
+    (out / "run.yaml").write_text(yaml.safe_dump(run_info, sort_keys=False))
     state.setdefault("raw_env_steps_per_s", []).append(round(baseline))
     batch_steps = env.num_envs * config.ppo.horizon
     run = config.run
@@ -385,19 +395,28 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
     return _export_best(state, alg, vehicle, config, ranges, seed, out, randomization_source)
 
 
+def _start_segment(state: dict[str, Any], start_from: str | Path) -> None:
+    """Make a run's state the start of a new segment of it: the curve goes on, but no row of
+    it holds the segment's best policy yet (``segment_start``: the segment's first row)."""
+    state["started_from"] = str(start_from)
+    state["segment_start"] = len(state["curve"])
+    state["best_row"] = None
+    state["best_actor"] = None
+
+
 def _rescore(state: dict[str, Any]) -> None:
     """Score the curve of a resumed run with the current :func:`quality_score`; the best
-    policy keeps its row (``best_row``, or the row with the highest stored score)."""
+    policy keeps its row (``best_row``, or the row of the segment with the highest stored
+    score; none before the segment's first evaluation)."""
     curve = state["curve"]
-    if not curve:
-        return
+    first = state.get("segment_start", 0)
     best = state.get("best_row")
-    if best is None:
-        best = max(range(len(curve)), key=lambda i: curve[i]["score"])
+    if best is None and len(curve) > first:
+        best = max(range(first, len(curve)), key=lambda i: curve[i]["score"])
     for row in curve:
         row["score"] = quality_score(row)
     state["best_row"] = best
-    state["best_score"] = curve[best]["score"]
+    state["best_score"] = -1.0 if best is None else curve[best]["score"]
 
 
 def _evaluate_into(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: TrainConfig,
