@@ -19,7 +19,7 @@ env:
   observation_noise: true
   max_delay_steps: 3
   push: true
-  disturbance: paper
+  disturbance: paper+bias
   bias_scale: 1.0
   push_time_fraction: 0.8
   push_duration_max: 0.2
@@ -61,7 +61,7 @@ ppo:
   num_epochs: 5
   num_minibatches: 2
   learning_rate: 0.001
-  desired_kl: 0.01
+  desired_kl: 0.005
   clip: 0.2
   gamma: 0.99
   lam: 0.95
@@ -80,12 +80,24 @@ ppo:
   overlap_update: true
   overlap_weight_max: 2.0
 run:
-  max_env_steps: 16416768
-  max_wall_time_s: 9000
+  max_env_steps: 68000000
+  max_wall_time_s: 20000
   eval_interval_s: 60.0
   eval_interval_steps: 999424
-  eval_episodes: 256
+  eval_episodes: 384
   final_eval_episodes: 1000
   checkpoint_interval: 50
   torch_threads: 1
-stages: []
+stages:
+- at_update: 1344
+  reward:
+    tilt: 0.8
+- at_update: 1954
+  reward:
+    tilt: 1.2
+- at_update: 2926
+  reward:
+    descent_speed: 0.7
+- at_update: 3291
+  reward:
+    tilt: 1.6
