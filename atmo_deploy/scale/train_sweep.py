@@ -2,10 +2,13 @@
 
     atmo-train sweep --seeds 0-4 --set ppo.learning_rate=1e-3,3e-4 -o runs/lr-sweep
     atmo-train sweep --config base.yaml --seeds 0-1 --address auto -o /shared/runs/sweep
+    atmo-train sweep --recipe policies/atmo/recipe.yaml --seeds 0-4 -o runs/recipe-seeds
 
 Each trial is exactly ``atmo-train --config SWEEP/sweep/NAME.yaml --seed S -o SWEEP/NAME``
 (the same entry point, run inside a Ray task), so its run directory is the one a local run
-writes, and ``atmo-train ... --resume -o SWEEP/NAME`` continues it anywhere. One trial reserves
+writes, and ``atmo-train ... --resume -o SWEEP/NAME`` continues it anywhere. With
+``--recipe`` each trial is ``atmo-train recipe RECIPE --seed S -o SWEEP/seed=S`` instead (every
+segment of the curriculum, :mod:`atmo_deploy.train.recipe`). One trial reserves
 one CPU group (``--cpus-per-trial``, default the trial's MuJoCo and torch thread count) or, with
 ``--device cuda``, one GPU. A failed trial is reported and the others go on; the finished ones
 are then compared with ``atmo-train compare`` (table, ``compare.json`` and ``curves.png``).
@@ -126,6 +129,7 @@ class Trial:
         device: cpu or cuda.
         randomization: randomization.yaml, or None for the paper's ranges.
         vehicle: vehicle.yaml, or None for ATMO.
+        recipe: a training recipe the trial runs instead of ``config_path`` (None: one run).
     """
 
     name: str
@@ -137,13 +141,24 @@ class Trial:
     device: str
     randomization: str | None
     vehicle: str | None
+    recipe: str | None = None
 
     def argv(self) -> list[str]:
-        """The ``atmo-train`` arguments of this trial (``--resume`` when it has a checkpoint)."""
+        """The ``atmo-train`` arguments of this trial (``--resume`` when it has a checkpoint,
+        or for a recipe a recipe state)."""
+        from atmo_deploy.train.recipe import STATE_FILE
         from atmo_deploy.train.runner import CHECKPOINT_FILE
 
-        argv = ["--config", self.config_path, "--seed", str(self.seed), "--device", self.device,
-                "--no-progress", "-o", self.run_dir]
+        common = ["--seed", str(self.seed), "--device", self.device, "--no-progress",
+                  "-o", self.run_dir]
+        if self.recipe:
+            argv = ["recipe", self.recipe, *common]
+            if self.vehicle:
+                argv += ["--vehicle", self.vehicle]
+            if (Path(self.run_dir) / STATE_FILE).exists():
+                argv.append("--resume")
+            return argv
+        argv = ["--config", self.config_path, *common]
         if self.randomization:
             argv += ["--randomization", self.randomization]
         if self.vehicle:
@@ -201,6 +216,8 @@ def plan_trials(args: argparse.Namespace, out: Path) -> tuple[list[Trial], list[
     (validated now: an unknown key or a wrongly typed value stops the sweep before it starts)."""
     from atmo_deploy.train.config import config_from_dict
 
+    if args.recipe:
+        return _plan_recipe_trials(args, out)
     axes = [parse_set(text) for text in args.set or []]
     if len({a.key for a in axes}) != len(axes):
         raise AtmoError("each --set key may be given once")
@@ -226,6 +243,26 @@ def plan_trials(args: argparse.Namespace, out: Path) -> tuple[list[Trial], list[
     return trials, configs
 
 
+def _plan_recipe_trials(args: argparse.Namespace, out: Path) -> tuple[list[Trial], list[dict]]:
+    """One trial per seed, each the whole recipe. The config listed for each trial is the
+    recipe's segment that keeps the most threads busy (for ``--cpus-per-trial``'s default)."""
+    from atmo_deploy.train.config import config_from_dict
+    from atmo_deploy.train.recipe import load_recipe
+
+    if args.set or args.config or args.randomization:
+        raise AtmoError("--recipe brings its own configs and ranges: it does not combine with "
+                        "--set, --config or --randomization")
+    recipe = _absolute(args.recipe)
+    segments = load_recipe(recipe)
+    trials = [Trial(name=f"seed={seed}", seed=seed, setting={}, run_dir=str(out / f"seed={seed}"),
+                    config_path=str(out / BOOK_DIR / f"seed={seed}.yaml"),
+                    log_path=str(out / BOOK_DIR / f"seed={seed}.log"), device=args.device,
+                    randomization=None, vehicle=_absolute(args.vehicle), recipe=recipe)
+              for seed in parse_seeds(args.seeds)]
+    busiest = max(segments, key=lambda s: config_from_dict(copy.deepcopy(s.config)).cpu_threads())
+    return trials, [busiest.config] * len(trials)
+
+
 def cpus_per_trial(args: argparse.Namespace, configs: list[dict]) -> float:
     """``--cpus-per-trial``, or the most threads any trial keeps busy
     (:meth:`TrainConfig.cpu_threads`)."""
@@ -248,6 +285,8 @@ def _write_state(out: Path, state: dict[str, Any]) -> None:
 def _write_configs(out: Path, trials: list[Trial], configs: list[dict]) -> None:
     (out / BOOK_DIR).mkdir(parents=True, exist_ok=True)
     for trial, config in zip(trials, configs, strict=True):
+        if trial.recipe:
+            continue  # its configs are the recipe's (its run directory keeps a copy)
         Path(trial.config_path).write_text(yaml.safe_dump(config, sort_keys=False))
 
 
@@ -333,6 +372,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="a grid axis over a config key, e.g. ppo.learning_rate=1e-3,3e-4; "
                         "repeat for a product grid")
     parser.add_argument("--config", help="YAML overrides every trial starts from")
+    parser.add_argument("--recipe", help="a training recipe (atmo-train recipe): each trial "
+                        "trains all its segments for one seed")
     parser.add_argument("--randomization", help="randomization.yaml from atmo-sysid "
                         "(default: the paper's ranges)")
     parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")

@@ -6,7 +6,9 @@
                [--randomize/--nominal] [--motor-time-constant S] [--delay-steps K]
                [--vehicle vehicle.yaml] [--seed S] [--edges] [--json]
     atmo-train compare RUN_DIR [RUN_DIR ...] [--figure curves.png] [--record-in BUNDLE] [--json]
-    atmo-train sweep --seeds 0-4 [--set SECTION.KEY=V1,V2 ...] [--address auto|HOST:PORT] -o DIR
+    atmo-train recipe RECIPE.yaml [--seed S] [--device cpu|cuda] [--resume] -o DIR
+    atmo-train sweep --seeds 0-4 [--set SECTION.KEY=V1,V2 ... | --recipe RECIPE.yaml]
+               [--address auto|HOST:PORT] -o DIR
 """
 
 from __future__ import annotations
@@ -34,7 +36,8 @@ def _train(argv: list[str]) -> int:
     parser = argparse.ArgumentParser(
         prog="atmo-train", description="Train a morpho-transition policy (PPO, MuJoCo batch) "
         "and export a policy bundle into OUT/policy. 'atmo-train eval --help' evaluates one, "
-        "'atmo-train compare --help' compares runs.")
+        "'atmo-train compare --help' compares runs, 'atmo-train recipe --help' runs a "
+        "curriculum of segments.")
     parser.add_argument("--config", help="YAML overrides of the training config")
     parser.add_argument("--randomization", help="randomization.yaml from atmo-sysid "
                         "(default: the paper's ranges)")
@@ -62,11 +65,7 @@ def _train(argv: list[str]) -> int:
     if args.start_from is not None and not (Path(args.start_from) / CHECKPOINT_FILE).is_file():
         raise AtmoError(f"--from {args.start_from}: no {CHECKPOINT_FILE} there (a run "
                         "directory of atmo-train)")
-    if args.device == "cuda":
-        import torch
-
-        if not torch.cuda.is_available():
-            raise AtmoError("--device cuda: no CUDA device is available to torch here")
+    _check_device(args.device)
     config = load_config(args.config)
     vehicle = load_vehicle(args.vehicle)
     ranges = _ranges(args.randomization, vehicle)
@@ -79,6 +78,42 @@ def _train(argv: list[str]) -> int:
           f"({e['episodes']} randomised episodes with pushes): success {e['success_rate']:.3f}, "
           f"touchdown tilt {e['touchdown_tilt_deg_mean']} deg, "
           f"touchdown speed {e['touchdown_speed_mean']} m/s")
+    return 0
+
+
+def _check_device(device: str) -> None:
+    if device == "cuda":
+        import torch
+
+        if not torch.cuda.is_available():
+            raise AtmoError("--device cuda: no CUDA device is available to torch here")
+
+
+def _recipe(argv: list[str]) -> int:
+    parser = argparse.ArgumentParser(
+        prog="atmo-train recipe", description="Train a curriculum recipe: its segments one "
+        "after the other, each started from the checkpoint of the one before (atmo-train "
+        "--from), into OUT/segment-1 ... OUT/segment-N; the last one's policy/ is the bundle.")
+    parser.add_argument("recipe", help="recipe YAML (schema atmo-recipe/1, e.g. "
+                        "policies/atmo/recipe.yaml)")
+    parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                        help="where the networks train (simulation is always on the CPU)")
+    parser.add_argument("--resume", action="store_true",
+                        help="continue OUT: skip its finished segments, resume the interrupted "
+                        "one")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    parser.add_argument("-o", "--output", required=True, help="recipe output directory")
+    args = parser.parse_args(argv)
+
+    from atmo_deploy.train.recipe import run_recipe
+
+    _check_device(args.device)
+    bundle = run_recipe(args.recipe, args.output, seed=args.seed, resume=args.resume,
+                        vehicle_path=args.vehicle, device=args.device,
+                        progress=not args.no_progress)
+    print(f"policy bundle: {bundle}")
     return 0
 
 
@@ -152,7 +187,8 @@ def _compare(argv: list[str]) -> int:
         prog="atmo-train compare", description="Compare finished runs (e.g. seeds of one "
         "config): final evaluation, minutes to the quality bar, and their spread.")
     parser.add_argument("runs", nargs="+", help="run directories (each with curve.csv and "
-                        "policy/policy.json)")
+                        "policy/policy.json) or recipe output directories (their last "
+                        "finished segment)")
     parser.add_argument("--figure", help="write the time-to-quality curves of all runs here "
                         "(PNG)")
     parser.add_argument("--record-in", metavar="BUNDLE",
@@ -247,6 +283,8 @@ def _main(argv: list[str] | None) -> int:
         return _compare(args[1:])
     if args and args[0] == "approach":
         return _approach(args[1:])
+    if args and args[0] == "recipe":
+        return _recipe(args[1:])
     if args and args[0] == "sweep":
         from atmo_deploy.scale.train_sweep import sweep
 

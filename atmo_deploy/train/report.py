@@ -124,8 +124,11 @@ class RunSummary:
 
 
 def summarize_run(run_dir: str | Path) -> RunSummary:
-    """Read ``curve.csv`` and the exported bundle's ``policy.json`` of one run directory."""
-    run = Path(run_dir)
+    """Read ``curve.csv`` and the exported bundle's ``policy.json`` of one run directory (of a
+    recipe's output directory: its last finished segment, :func:`recipe_run_dir`)."""
+    from atmo_deploy.train.recipe import recipe_run_dir
+
+    run = recipe_run_dir(run_dir)
     meta_path = run / BUNDLE_METADATA
     if not (run / CURVE_FILE).exists() or not meta_path.exists():
         raise AtmoError(f"{run}: not a finished atmo-train run (needs {CURVE_FILE} and "

@@ -1,0 +1,220 @@
+"""Training recipes: a curriculum of segments, each a new segment (``atmo-train --from``) of the
+one before, run by one command.
+
+    atmo-train recipe policies/atmo/recipe.yaml --seed 1 -o runs/recipe-s1
+
+A recipe file (schema ``atmo-recipe/1``)::
+
+    schema: atmo-recipe/1
+    base: {env: {disturbance: paper+bias}}     # config overrides every segment starts from
+    segments:
+      - config: {run: {max_env_steps: 22020096}}
+      - config: {stages: [{at_update: 1344, reward: {tilt: 0.8}}],
+                 run: {max_env_steps: 32014336}}
+      - randomization: training_randomization.yaml
+        config: {run: {max_env_steps: 48005120}}
+
+Each segment's ``config`` is merged onto the one before it (mappings key by key, ``stages``
+appended: a curriculum keeps its stages), so a segment names only what changes. Its
+``randomization`` (a randomization.yaml, relative to the recipe file) is its own: a segment
+without one trains on the paper's ranges. ``run.max_env_steps`` is where a segment ends, counted
+over the whole recipe, so it must grow from segment to segment.
+
+The output directory holds ``segment-1`` ... ``segment-N`` (each an ordinary run directory; the
+last one's curve is the whole lineage's and its ``policy/`` the recipe's bundle),
+``recipe.yaml`` (the recipe as it was read) and ``recipe-state.json`` (the seed and the
+finished segments). ``--resume`` skips the finished segments and resumes the interrupted one.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from atmo_deploy.errors import AtmoError
+
+SCHEMA = "atmo-recipe/1"
+STATE_FILE = "recipe-state.json"
+"""Inside a recipe's output directory: the seed, the recipe's source and the finished
+segments."""
+RECIPE_COPY = "recipe.yaml"
+
+
+@dataclass(frozen=True)
+class Segment:
+    """One segment of a recipe.
+
+    Attributes:
+        name: its run directory's name inside the recipe's output (``segment-K``).
+        config: the full config overrides it trains with (base and every segment up to it
+            merged), as ``atmo-train --config`` reads them.
+        randomization: its randomization.yaml (absolute), or None for the paper's ranges.
+        max_env_steps: where it ends (env-steps over the whole recipe).
+    """
+
+    name: str
+    config: dict[str, Any]
+    randomization: str | None
+    max_env_steps: int
+
+
+def merge_overrides(base: dict[str, Any], update: dict[str, Any]) -> dict[str, Any]:
+    """``update`` merged onto ``base`` (neither is changed): sections key by key, ``stages``
+    appended to the stages of ``base``."""
+    merged = copy.deepcopy(base)
+    for section, values in update.items():
+        if section == "stages":
+            merged["stages"] = [*merged.get("stages", []), *copy.deepcopy(values)]
+        elif isinstance(values, dict) and isinstance(merged.get(section), dict):
+            merged[section] = {**merged[section], **copy.deepcopy(values)}
+        else:
+            merged[section] = copy.deepcopy(values)
+    return merged
+
+
+def _mapping(value: Any, where: str) -> dict[str, Any]:
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise AtmoError(f"{where}: expected a mapping")
+    return value
+
+
+def parse_recipe(data: Any, where: str, root: Path) -> list[Segment]:
+    """The segments of a recipe's YAML data (``root``: where relative randomization paths
+    start). Every segment's config is validated now, so a typo stops the recipe before its
+    first segment trains."""
+    from atmo_deploy.train.config import config_from_dict
+
+    if not isinstance(data, dict) or data.get("schema") != SCHEMA:
+        raise AtmoError(f"{where}: not a training recipe (expected 'schema: {SCHEMA}')")
+    unknown = set(data) - {"schema", "base", "segments", "description"}
+    if unknown:
+        raise AtmoError(f"{where}: unknown key {sorted(unknown)[0]!r} (schema, description, "
+                        "base, segments)")
+    entries = data.get("segments")
+    if not isinstance(entries, list) or not entries:
+        raise AtmoError(f"{where}.segments: expected a non-empty list of {{config, "
+                        "randomization}}")
+    overrides = _mapping(data.get("base"), f"{where}.base")
+    segments: list[Segment] = []
+    for k, entry in enumerate(entries, start=1):
+        here = f"{where}.segments[{k - 1}]"
+        entry = _mapping(entry, here)
+        extra = sorted(set(entry) - {"config", "randomization"})
+        if extra:
+            raise AtmoError(f"{here}: unknown key {extra[0]!r} (config, randomization)")
+        overrides = merge_overrides(overrides, _mapping(entry.get("config"), f"{here}.config"))
+        config = config_from_dict(copy.deepcopy(overrides), here)
+        if segments and config.run.max_env_steps <= segments[-1].max_env_steps:
+            raise AtmoError(f"{here}: run.max_env_steps {config.run.max_env_steps} does not "
+                            f"go past the segment before ({segments[-1].max_env_steps})")
+        randomization = entry.get("randomization")
+        if randomization is not None:
+            path = root / str(randomization)
+            if not path.is_file():
+                raise AtmoError(f"{here}.randomization: {path}: no such file")
+            randomization = str(path.resolve())
+        segments.append(Segment(f"segment-{k}", overrides, randomization,
+                                config.run.max_env_steps))
+    return segments
+
+
+def load_recipe(path: str | Path) -> list[Segment]:
+    """Read a recipe file (AtmoError, one line, for an unreadable or malformed one)."""
+    try:
+        data = yaml.safe_load(Path(path).read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise AtmoError(f"cannot read recipe {path}: {error}") from error
+    return parse_recipe(data, str(path), Path(path).resolve().parent)
+
+
+def _write_state(out: Path, state: dict[str, Any]) -> None:
+    partial = out / (STATE_FILE + ".partial")
+    partial.write_text(json.dumps(state, indent=2) + "\n")
+    os.replace(partial, out / STATE_FILE)
+
+
+def _read_state(out: Path) -> dict[str, Any]:
+    try:
+        state = json.loads((out / STATE_FILE).read_text())
+        if not isinstance(state["done"], list) or not isinstance(state["seed"], int):
+            raise TypeError("done is not a list or seed not an integer")
+    except (OSError, ValueError, KeyError, TypeError) as error:
+        raise AtmoError(f"{out / STATE_FILE}: not a recipe state ({error})") from error
+    return state
+
+
+def run_recipe(recipe: str | Path, out_dir: str | Path, seed: int = 0, resume: bool = False,
+               vehicle_path: str | None = None, device: str = "cpu",
+               progress: bool = True) -> Path:
+    """Train every segment of ``recipe`` into ``out_dir`` and return the last segment's
+    bundle directory. With ``resume`` an interrupted recipe goes on (same seed and recipe)."""
+    from atmo_deploy.train.config import config_from_dict
+    from atmo_deploy.train.domain import default_ranges, ranges_from_randomization
+    from atmo_deploy.train.runner import CHECKPOINT_FILE, train
+    from atmo_deploy.vehicle import load_vehicle
+
+    segments = load_recipe(recipe)
+    out = Path(out_dir)
+    text = Path(recipe).read_text()
+    if (out / STATE_FILE).exists():
+        if not resume:
+            raise AtmoError(f"{out} already holds a recipe; pass --resume to continue it or "
+                            "choose another -o")
+        state = _read_state(out)
+        copied = out / RECIPE_COPY
+        if state["seed"] != seed or not copied.is_file() or copied.read_text() != text:
+            raise AtmoError(f"{out}: --resume needs the same recipe and --seed "
+                            f"(it ran {state['recipe']} with --seed {state['seed']})")
+    else:
+        if any((out / s.name).exists() for s in segments):
+            raise AtmoError(f"{out} holds segment directories but no {STATE_FILE}: not a "
+                            "recipe's output; choose another -o")
+        out.mkdir(parents=True, exist_ok=True)
+        (out / RECIPE_COPY).write_text(text)
+        state = {"recipe": str(recipe), "seed": seed, "done": []}
+        _write_state(out, state)
+    vehicle = load_vehicle(vehicle_path)
+    previous: Path | None = None
+    for segment in segments:
+        run_dir = out / segment.name
+        if segment.name in state["done"]:
+            previous = run_dir
+            continue
+        if segment.randomization is None:
+            ranges = default_ranges(vehicle)
+        else:
+            from atmo_deploy.sysid.randomization import load_randomization
+
+            ranges = ranges_from_randomization(load_randomization(segment.randomization))
+        start = "" if previous is None else f" from {previous.name}"
+        again = " (resumed)" if (run_dir / CHECKPOINT_FILE).exists() else ""
+        print(f"recipe: {segment.name} of {len(segments)}{start}{again}, to "
+              f"{segment.max_env_steps / 1e6:.1f} M env-steps, "
+              f"{segment.randomization or 'paper ranges'}", flush=True)
+        train(config_from_dict(copy.deepcopy(segment.config), segment.name), vehicle, ranges,
+              run_dir, seed=seed, randomization_source=segment.randomization,
+              progress=progress, device=device, start_from=previous)
+        state["done"].append(segment.name)
+        _write_state(out, state)
+        previous = run_dir
+    return out / segments[-1].name / "policy"
+
+
+def recipe_run_dir(path: str | Path) -> Path:
+    """The run directory that stands for ``path``: itself, or for a recipe's output directory
+    its last finished segment (whose curve is the whole lineage's)."""
+    out = Path(path)
+    if not (out / STATE_FILE).exists():
+        return out
+    done = _read_state(out)["done"]
+    if not done:
+        raise AtmoError(f"{out}: a recipe with no finished segment yet")
+    return out / done[-1]

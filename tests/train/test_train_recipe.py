@@ -1,0 +1,134 @@
+"""`atmo-train recipe`: a curriculum of segments run by one command, each a new segment
+(`--from`) of the one before; the shipped policy's recipe is the configs it was trained with."""
+
+import copy
+import csv
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+import yaml
+
+from atmo_deploy.errors import AtmoError
+from atmo_deploy.scale.train_sweep import build_parser, plan_trials
+from atmo_deploy.train import cli
+from atmo_deploy.train.config import config_from_dict
+from atmo_deploy.train.recipe import STATE_FILE, load_recipe, merge_overrides, parse_recipe
+from atmo_deploy.train.report import compare_runs
+
+BUNDLE = Path(__file__).resolve().parents[2] / "policies" / "atmo"
+NUM_ENVS, HORIZON = 32, 8
+BATCH = NUM_ENVS * HORIZON
+FIRST_END = BATCH * 7  # the overlapped loop's first iteration collects two batches
+
+
+def test_segments_merge_key_by_key_and_stages_accumulate():
+    base = {"env": {"disturbance": "paper+bias", "num_envs": 64},
+            "stages": [{"at_update": 10, "reward": {"tilt": 0.8}}]}
+    update = {"env": {"num_envs": 32}, "ppo": {"desired_kl": 0.005},
+              "stages": [{"at_update": 20, "reward": {"tilt": 1.2}}]}
+    assert merge_overrides(base, update) == {
+        "env": {"disturbance": "paper+bias", "num_envs": 32}, "ppo": {"desired_kl": 0.005},
+        "stages": [{"at_update": 10, "reward": {"tilt": 0.8}},
+                   {"at_update": 20, "reward": {"tilt": 1.2}}]}
+    assert base["env"]["num_envs"] == 64 and len(base["stages"]) == 1  # not changed
+
+
+def test_the_shipped_recipe_is_the_configs_the_shipped_policy_was_trained_with():
+    segments = load_recipe(BUNDLE / "recipe.yaml")
+    assert [s.max_env_steps for s in segments] == [
+        22020096, 32014336, 40009728, 48005120, 54001664, 62000000, 68000000]
+    wide = str((BUNDLE / "training_randomization.yaml").resolve())
+    assert [s.randomization for s in segments] == [None, None, None, wide, None, None, wide]
+    last = config_from_dict(copy.deepcopy(segments[-1].config)).to_dict()
+    shipped = yaml.safe_load((BUNDLE / "train_config.yaml").read_text())
+    # the recipe's wall-time limit is the only difference (never reached: 171.7 min)
+    assert last["run"].pop("max_wall_time_s") >= shipped["run"].pop("max_wall_time_s")
+    assert last == shipped
+    meta = json.loads((BUNDLE / "policy.json").read_text())
+    # (a run stops at the first PPO update at or past its max_env_steps)
+    assert 0 <= meta["training"]["env_steps"] - segments[-1].max_env_steps < 16384
+
+
+@pytest.mark.parametrize(("data", "message"), [
+    ({"segments": [{}]}, "schema: atmo-recipe/1"),
+    ({"schema": "atmo-recipe/1", "segments": []}, "non-empty list"),
+    ({"schema": "atmo-recipe/1", "segments": [{"confg": {}}]}, "unknown key 'confg'"),
+    ({"schema": "atmo-recipe/1", "segments": [{"config": {"ppo": {"learnin_rate": 1}}}]},
+     "segments[0].ppo: unknown key 'learnin_rate'"),
+    ({"schema": "atmo-recipe/1", "segments": [{"config": {"run": {"max_env_steps": 9}}},
+                                              {"config": {"reward": {"tilt": 1.0}}}]},
+     "does not go past the segment before (9)"),
+    ({"schema": "atmo-recipe/1", "segments": [{"randomization": "missing.yaml"}]},
+     "no such file"),
+])
+def test_a_malformed_recipe_names_its_problem(tmp_path, data, message):
+    with pytest.raises(AtmoError) as error:
+        parse_recipe(data, "r.yaml", tmp_path)
+    assert message in str(error.value)
+
+
+def _recipe(tmp_path: Path) -> Path:
+    shutil.copy(BUNDLE / "training_randomization.yaml", tmp_path / "wide.yaml")
+    path = tmp_path / "recipe.yaml"
+    path.write_text(yaml.safe_dump({
+        "schema": "atmo-recipe/1",
+        "base": {"env": {"num_envs": NUM_ENVS}, "ppo": {"horizon": HORIZON},
+                 "run": {"eval_interval_steps": 10**9, "eval_episodes": 8,
+                         "final_eval_episodes": 8, "checkpoint_interval": 2}},
+        "segments": [
+            {"config": {"run": {"max_env_steps": FIRST_END}}},
+            {"randomization": "wide.yaml",
+             "config": {"stages": [{"at_update": 7, "reward": {"tilt": 1.2}}],
+                        "run": {"max_env_steps": FIRST_END + 4 * BATCH}}}]}))
+    return path
+
+
+def _curve(run: Path) -> list[int]:
+    return [int(row["env_steps"]) for row in csv.DictReader((run / "curve.csv").open())]
+
+
+def test_a_recipe_trains_its_segments_in_turn_and_a_finished_one_resumes_to_nothing(
+        tmp_path, capsys):
+    recipe, out = _recipe(tmp_path), tmp_path / "out"
+    args = ["recipe", str(recipe), "--seed", "3", "--no-progress", "-o", str(out)]
+    assert cli.main(args) == 0
+    printed = capsys.readouterr().out
+    assert "segment-2 of 2 from segment-1" in printed and "wide.yaml" in printed
+    second = out / "segment-2"
+    assert f"policy bundle: {second / 'policy'}" in printed
+    end = FIRST_END + 4 * BATCH
+    assert _curve(out / "segment-1") == [0, FIRST_END]
+    assert _curve(second) == [0, FIRST_END, end]  # one curve over the lineage
+    run = yaml.safe_load((second / "run.yaml").read_text())
+    assert run["started_from"] == str(out / "segment-1")
+    assert run["randomization"] == str((tmp_path / "wide.yaml").resolve())
+    meta = json.loads((second / "policy" / "policy.json").read_text())
+    assert meta["training"]["config"]["stages"] == [{"at_update": 7, "reward": {"tilt": 1.2}}]
+    assert meta["randomization"]["motor_time_constant"]["high"] == 0.25
+    assert json.loads((out / STATE_FILE).read_text())["done"] == ["segment-1", "segment-2"]
+    # compare reads a recipe's directory as its last finished segment
+    assert compare_runs([out])["runs"][0]["run"] == str(second)
+
+    assert cli.main(args) == 2  # an existing recipe needs --resume
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--resume" in err[0], err
+    assert cli.main([*args, "--resume", "--seed", "4"]) == 2  # another seed is another recipe
+    assert "--seed 3" in capsys.readouterr().err
+    assert cli.main([*args, "--resume"]) == 0  # finished: nothing trains again
+    assert _curve(second) == [0, FIRST_END, end]
+
+
+def test_a_sweep_over_a_recipe_runs_it_once_per_seed(tmp_path):
+    recipe = _recipe(tmp_path)
+    args = build_parser().parse_args(["--recipe", str(recipe), "--seeds", "1-2",
+                                      "-o", str(tmp_path / "sweep")])
+    trials, configs = plan_trials(args, tmp_path / "sweep")
+    assert [t.name for t in trials] == ["seed=1", "seed=2"] and len(configs) == 2
+    assert trials[1].argv() == ["recipe", str(recipe.resolve()), "--seed", "2", "--device",
+                                "cpu", "--no-progress", "-o", str(tmp_path / "sweep" / "seed=2")]
+    mixed = build_parser().parse_args(["--recipe", str(recipe), "--set", "ppo.clip=0.1,0.2",
+                                       "-o", str(tmp_path / "s")])
+    with pytest.raises(AtmoError, match="does not combine"):
+        plan_trials(mixed, tmp_path / "s")
