@@ -28,6 +28,8 @@ from atmo_deploy.vehicle import Vehicle
 METADATA_FILE = "policy.json"
 ONNX_FILE = "policy.onnx"
 TORCHSCRIPT_FILE = "policy.pt"
+RUN_BUNDLE_DIR = "policy"
+"""Where a run directory of ``atmo-train`` keeps its exported bundle."""
 
 
 class PolicyBundle:
@@ -131,10 +133,14 @@ def load_policy(path: str | Path, backend: str | None = None) -> PolicyBundle:
     """Load a bundle directory, ``policy.onnx`` or ``policy.pt`` (``policy.json`` beside it).
 
     Args:
-        path: bundle directory or model file.
+        path: bundle directory, model file, or a run directory of ``atmo-train`` (its
+            exported bundle, ``policy/``).
         backend: "onnx" or "torchscript" for a directory (default: ONNX when present).
     """
     p = Path(path)
+    if p.is_dir() and not (p / METADATA_FILE).exists() \
+            and (p / RUN_BUNDLE_DIR / METADATA_FILE).exists():
+        p = p / RUN_BUNDLE_DIR
     if p.is_dir():
         directory = p
         onnx, script = p / ONNX_FILE, p / TORCHSCRIPT_FILE

@@ -38,6 +38,7 @@ from typing import Any
 import yaml
 
 from atmo_deploy.errors import AtmoError
+from atmo_deploy.policy import RUN_BUNDLE_DIR
 
 SCHEMA = "atmo-recipe/1"
 STATE_FILE = "recipe-state.json"
@@ -205,7 +206,7 @@ def run_recipe(recipe: str | Path, out_dir: str | Path, seed: int = 0, resume: b
         state["done"].append(segment.name)
         _write_state(out, state)
         previous = run_dir
-    return out / segments[-1].name / "policy"
+    return out / segments[-1].name / RUN_BUNDLE_DIR
 
 
 def recipe_run_dir(path: str | Path) -> Path:

@@ -19,7 +19,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from atmo_deploy.errors import AtmoError
-from atmo_deploy.policy import METADATA_FILE
+from atmo_deploy.policy import METADATA_FILE, RUN_BUNDLE_DIR
 
 QUALITY_BAR = {"success_rate": 0.95, "touchdown_tilt_deg_mean": 65.0, "touchdown_speed_mean": 0.6}
 
@@ -37,7 +37,7 @@ def quality_score(summary: dict[str, Any]) -> float:
 
 CURVE_FILE = "curve.csv"
 """A run's time-to-quality curve, inside the run directory."""
-BUNDLE_DIR = "policy"
+BUNDLE_DIR = RUN_BUNDLE_DIR
 """The exported bundle, inside the run directory."""
 BUNDLE_METADATA = Path(BUNDLE_DIR) / METADATA_FILE
 

@@ -96,6 +96,12 @@ def test_missing_metadata_and_missing_files(bundle, tmp_path):
         load_policy(tmp_path / "nowhere")
 
 
+def test_a_run_directory_loads_as_its_exported_bundle(bundle, tmp_path):
+    _, out = bundle
+    shutil.copytree(out, tmp_path / "run" / "policy")
+    assert load_policy(tmp_path / "run").metadata == load_policy(out).metadata
+
+
 def test_rl_controller_observation_equals_the_training_env(bundle):
     _, out = bundle
     env = AtmoEnv(VEHICLE, EnvConfig(num_envs=1, nthread=1, observation_noise=False,
