@@ -129,7 +129,8 @@ class Trial:
         device: cpu or cuda.
         randomization: randomization.yaml, or None for the paper's ranges.
         vehicle: vehicle.yaml, or None for ATMO.
-        recipe: a training recipe the trial runs instead of ``config_path`` (None: one run).
+        recipe: a training recipe the trial runs (None: one run of ``config_path``; for a
+            recipe trial ``config_path`` is the recipe).
     """
 
     name: str
@@ -255,7 +256,7 @@ def _plan_recipe_trials(args: argparse.Namespace, out: Path) -> tuple[list[Trial
     recipe = _absolute(args.recipe)
     segments = load_recipe(recipe)
     trials = [Trial(name=f"seed={seed}", seed=seed, setting={}, run_dir=str(out / f"seed={seed}"),
-                    config_path=str(out / BOOK_DIR / f"seed={seed}.yaml"),
+                    config_path=recipe,
                     log_path=str(out / BOOK_DIR / f"seed={seed}.log"), device=args.device,
                     randomization=None, vehicle=_absolute(args.vehicle), recipe=recipe)
               for seed in parse_seeds(args.seeds)]
@@ -286,7 +287,7 @@ def _write_configs(out: Path, trials: list[Trial], configs: list[dict]) -> None:
     (out / BOOK_DIR).mkdir(parents=True, exist_ok=True)
     for trial, config in zip(trials, configs, strict=True):
         if trial.recipe:
-            continue  # its configs are the recipe's (its run directory keeps a copy)
+            continue  # its config_path is the recipe itself
         Path(trial.config_path).write_text(yaml.safe_dump(config, sort_keys=False))
 
 

@@ -6,7 +6,8 @@
                [--randomize/--nominal] [--motor-time-constant S] [--delay-steps K]
                [--vehicle vehicle.yaml] [--seed S] [--edges] [--json]
     atmo-train compare RUN_DIR [RUN_DIR ...] [--figure curves.png] [--record-in BUNDLE] [--json]
-    atmo-train recipe RECIPE.yaml [--seed S] [--device cpu|cuda] [--resume] -o DIR
+    atmo-train recipe RECIPE.yaml [--seed S] [--vehicle vehicle.yaml] [--device cpu|cuda]
+               [--resume] [--no-progress] -o DIR
     atmo-train sweep --seeds 0-4 [--set SECTION.KEY=V1,V2 ... | --recipe RECIPE.yaml]
                [--address auto|HOST:PORT] -o DIR
 """
@@ -82,6 +83,7 @@ def _train(argv: list[str]) -> int:
 
 
 def _check_device(device: str) -> None:
+    """A one-line error for --device cuda without a CUDA device."""
     if device == "cuda":
         import torch
 
@@ -90,6 +92,7 @@ def _check_device(device: str) -> None:
 
 
 def _recipe(argv: list[str]) -> int:
+    """`atmo-train recipe`: every segment of a curriculum recipe for one seed."""
     parser = argparse.ArgumentParser(
         prog="atmo-train recipe", description="Train a curriculum recipe: its segments one "
         "after the other, each started from the checkpoint of the one before (atmo-train "
@@ -197,6 +200,7 @@ def _compare(argv: list[str]) -> int:
     parser.add_argument("--json", action="store_true", help="print one JSON object")
     args = parser.parse_args(argv)
 
+    from atmo_deploy.train.recipe import STATE_FILE as RECIPE_STATE_FILE
     from atmo_deploy.train.report import compare_runs, record_comparison
 
     result = compare_runs(args.runs, args.figure)
@@ -209,13 +213,16 @@ def _compare(argv: list[str]) -> int:
           f"{'to bar M steps':>14s} {'raw k steps/s':>13s} {'update %':>8s} {'success':>7s} "
           f"{'tilt deg':>8s} {'speed m/s':>9s}")
     for run in result["runs"]:
+        name = Path(run["run"]).name
+        if (Path(run["run"]).parent / RECIPE_STATE_FILE).exists():
+            name = f"{Path(run['run']).parent.name}/{name}"  # a recipe's last finished segment
         never = run["minutes_to_bar"] is None
         to_bar = "never" if never else f"{run['minutes_to_bar']:.1f}"
         steps_to_bar = "never" if never else f"{run['env_steps_to_bar']:.1f}"
         raw = run["raw_env_steps_per_s"]
         raw = "-" if raw is None else f"{raw / 1e3:.1f}"
         share = "-" if run["update_share"] is None else f"{100 * run['update_share']:.0f}"
-        print(f"{Path(run['run']).name:24s} {run['seed']:4d} {run['wall_s'] / 60:8.1f} "
+        print(f"{name:24s} {run['seed']:4d} {run['wall_s'] / 60:8.1f} "
               f"{to_bar:>10s} {steps_to_bar:>14s} {raw:>13s} {share:>8s} "
               f"{run['success_rate']:7.3f} {run['touchdown_tilt_deg_mean']:8.1f} "
               f"{run['touchdown_speed_mean']:9.2f}")

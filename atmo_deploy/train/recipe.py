@@ -6,7 +6,9 @@ one before, run by one command.
 A recipe file (schema ``atmo-recipe/1``)::
 
     schema: atmo-recipe/1
-    base: {env: {disturbance: paper+bias}}     # config overrides every segment starts from
+    base:                                      # config overrides every segment starts from
+      env: {disturbance: paper+bias}
+      run: {max_wall_time_s: 200000}           # s, over the whole recipe (default 900)
     segments:
       - config: {run: {max_env_steps: 22020096}}
       - config: {stages: [{at_update: 1344, reward: {tilt: 0.8}}],
@@ -18,12 +20,16 @@ Each segment's ``config`` is merged onto the one before it (mappings key by key,
 appended: a curriculum keeps its stages), so a segment names only what changes. Its
 ``randomization`` (a randomization.yaml, relative to the recipe file) is its own: a segment
 without one trains on the paper's ranges. ``run.max_env_steps`` is where a segment ends, counted
-over the whole recipe, so it must grow from segment to segment.
+over the whole recipe, so it must grow from segment to segment; ``run.max_wall_time_s`` also
+counts over the whole recipe (a segment goes on with the wall time of the ones before), so a
+recipe names one that fits all its segments, and a segment that the limit stops is an error,
+not a finished segment (raise the limit and ``--resume``).
 
 The output directory holds ``segment-1`` ... ``segment-N`` (each an ordinary run directory; the
 last one's curve is the whole lineage's and its ``policy/`` the recipe's bundle),
-``recipe.yaml`` (the recipe as it was read) and ``recipe-state.json`` (the seed and the
-finished segments). ``--resume`` skips the finished segments and resumes the interrupted one.
+``recipe.yaml`` (the recipe as it was last run) and ``recipe-state.json`` (the seed, the
+vehicle, the segments and which of them are finished). ``--resume`` skips the finished segments
+and resumes the interrupted one; it needs the same recipe, but for the wall-time limit.
 """
 
 from __future__ import annotations
@@ -45,6 +51,7 @@ STATE_FILE = "recipe-state.json"
 """Inside a recipe's output directory: the seed, the recipe's source and the finished
 segments."""
 RECIPE_COPY = "recipe.yaml"
+"""Inside a recipe's output directory: the recipe file as it was last run."""
 
 
 @dataclass(frozen=True)
@@ -91,6 +98,7 @@ def parse_recipe(data: Any, where: str, root: Path) -> list[Segment]:
     """The segments of a recipe's YAML data (``root``: where relative randomization paths
     start). Every segment's config is validated now, so a typo stops the recipe before its
     first segment trains."""
+    from atmo_deploy.sysid.randomization import load_randomization
     from atmo_deploy.train.config import config_from_dict
 
     if not isinstance(data, dict) or data.get("schema") != SCHEMA:
@@ -122,6 +130,10 @@ def parse_recipe(data: Any, where: str, root: Path) -> list[Segment]:
             if not path.is_file():
                 raise AtmoError(f"{here}.randomization: {path}: no such file")
             randomization = str(path.resolve())
+            try:
+                load_randomization(randomization)
+            except AtmoError as error:
+                raise AtmoError(f"{here}.randomization: {error}") from error
         segments.append(Segment(f"segment-{k}", overrides, randomization,
                                 config.run.max_env_steps))
     return segments
@@ -145,10 +157,55 @@ def _write_state(out: Path, state: dict[str, Any]) -> None:
 def _read_state(out: Path) -> dict[str, Any]:
     try:
         state = json.loads((out / STATE_FILE).read_text())
-        if not isinstance(state["done"], list) or not isinstance(state["seed"], int):
-            raise TypeError("done is not a list or seed not an integer")
+        if not isinstance(state["done"], list) or not isinstance(state["seed"], int) \
+                or not isinstance(state["segments"], list):
+            raise TypeError("done or segments is not a list, or seed not an integer")
+        missing = {"recipe", "vehicle"} - set(state)
+        if missing:
+            raise KeyError(sorted(missing)[0])
     except (OSError, ValueError, KeyError, TypeError) as error:
-        raise AtmoError(f"{out / STATE_FILE}: not a recipe state ({error})") from error
+        raise AtmoError(f"{out / STATE_FILE}: not a recipe state ({error!r})") from error
+    return state
+
+
+def _fingerprint(segments: list[Segment]) -> list[dict[str, Any]]:
+    """What a resumed recipe must keep: every segment's config, ranges and end. The wall-time
+    limit may change (it counts over the whole recipe, so a resume may need a larger one)."""
+    out = []
+    for segment in segments:
+        config = copy.deepcopy(segment.config)
+        config.get("run", {}).pop("max_wall_time_s", None)
+        out.append({"name": segment.name, "config": config,
+                    "randomization": segment.randomization,
+                    "max_env_steps": segment.max_env_steps})
+    return out
+
+
+def _open_output(out: Path, recipe: str | Path, segments: list[Segment], seed: int,
+                 vehicle_path: str | None, resume: bool) -> dict[str, Any]:
+    """The recipe state of ``out``: a new one, or with ``resume`` the one there (which must be
+    of the same recipe, seed and vehicle)."""
+    fingerprint = _fingerprint(segments)
+    if (out / STATE_FILE).exists():
+        if not resume:
+            raise AtmoError(f"{out} already holds a recipe; pass --resume to continue it or "
+                            "choose another -o")
+        state = _read_state(out)
+        if (state["seed"], state["vehicle"]) != (seed, vehicle_path):
+            raise AtmoError(f"{out}: --resume needs the same --seed and --vehicle (it ran "
+                            f"with --seed {state['seed']}, vehicle {state['vehicle'] or 'ATMO'})")
+        if state["segments"] != fingerprint:
+            raise AtmoError(f"{out}: --resume needs the same recipe ({state['recipe']}; only "
+                            "run.max_wall_time_s may change)")
+    else:
+        if any((out / s.name).exists() for s in segments):
+            raise AtmoError(f"{out} holds segment directories but no {STATE_FILE}: not a "
+                            "recipe's output; choose another -o")
+        state = {"recipe": str(recipe), "seed": seed, "vehicle": vehicle_path,
+                 "segments": fingerprint, "done": []}
+    out.mkdir(parents=True, exist_ok=True)
+    (out / RECIPE_COPY).write_text(Path(recipe).read_text())
+    _write_state(out, state)
     return state
 
 
@@ -156,53 +213,45 @@ def run_recipe(recipe: str | Path, out_dir: str | Path, seed: int = 0, resume: b
                vehicle_path: str | None = None, device: str = "cpu",
                progress: bool = True) -> Path:
     """Train every segment of ``recipe`` into ``out_dir`` and return the last segment's
-    bundle directory. With ``resume`` an interrupted recipe goes on (same seed and recipe)."""
+    bundle directory. With ``resume`` an interrupted recipe goes on (same recipe, seed and
+    vehicle; finished segments are skipped, the interrupted one resumes from its checkpoint).
+    """
+    from atmo_deploy.sysid.randomization import load_randomization
     from atmo_deploy.train.config import config_from_dict
     from atmo_deploy.train.domain import default_ranges, ranges_from_randomization
     from atmo_deploy.train.runner import CHECKPOINT_FILE, train
     from atmo_deploy.vehicle import load_vehicle
 
     segments = load_recipe(recipe)
-    out = Path(out_dir)
-    text = Path(recipe).read_text()
-    if (out / STATE_FILE).exists():
-        if not resume:
-            raise AtmoError(f"{out} already holds a recipe; pass --resume to continue it or "
-                            "choose another -o")
-        state = _read_state(out)
-        copied = out / RECIPE_COPY
-        if state["seed"] != seed or not copied.is_file() or copied.read_text() != text:
-            raise AtmoError(f"{out}: --resume needs the same recipe and --seed "
-                            f"(it ran {state['recipe']} with --seed {state['seed']})")
-    else:
-        if any((out / s.name).exists() for s in segments):
-            raise AtmoError(f"{out} holds segment directories but no {STATE_FILE}: not a "
-                            "recipe's output; choose another -o")
-        out.mkdir(parents=True, exist_ok=True)
-        (out / RECIPE_COPY).write_text(text)
-        state = {"recipe": str(recipe), "seed": seed, "done": []}
-        _write_state(out, state)
     vehicle = load_vehicle(vehicle_path)
+    out = Path(out_dir)
+    state = _open_output(out, recipe, segments, seed, vehicle_path, resume)
     previous: Path | None = None
     for segment in segments:
         run_dir = out / segment.name
         if segment.name in state["done"]:
             previous = run_dir
             continue
-        if segment.randomization is None:
-            ranges = default_ranges(vehicle)
-        else:
-            from atmo_deploy.sysid.randomization import load_randomization
-
-            ranges = ranges_from_randomization(load_randomization(segment.randomization))
+        resumed = (run_dir / CHECKPOINT_FILE).exists()
+        if previous is not None and not resumed and not (previous / CHECKPOINT_FILE).is_file():
+            raise AtmoError(f"{segment.name} starts from {previous}, which has no "
+                            f"{CHECKPOINT_FILE} (the recipe's directory lost it)")
+        ranges = (default_ranges(vehicle) if segment.randomization is None else
+                  ranges_from_randomization(load_randomization(segment.randomization)))
+        config = config_from_dict(copy.deepcopy(segment.config), segment.name)
         start = "" if previous is None else f" from {previous.name}"
-        again = " (resumed)" if (run_dir / CHECKPOINT_FILE).exists() else ""
-        print(f"recipe: {segment.name} of {len(segments)}{start}{again}, to "
-              f"{segment.max_env_steps / 1e6:.1f} M env-steps, "
-              f"{segment.randomization or 'paper ranges'}", flush=True)
-        train(config_from_dict(copy.deepcopy(segment.config), segment.name), vehicle, ranges,
-              run_dir, seed=seed, randomization_source=segment.randomization,
-              progress=progress, device=device, start_from=previous)
+        print(f"recipe: {segment.name} of {len(segments)}{start}"
+              f"{' (resumed)' if resumed else ''}, to {segment.max_env_steps / 1e6:.1f} M "
+              f"env-steps, {segment.randomization or 'paper ranges'}", flush=True)
+        result = train(config, vehicle, ranges, run_dir, seed=seed,
+                       randomization_source=segment.randomization, progress=progress,
+                       device=device, start_from=previous)
+        if result.env_steps < segment.max_env_steps:
+            raise AtmoError(
+                f"{segment.name} stopped at {result.env_steps / 1e6:.1f} M of "
+                f"{segment.max_env_steps / 1e6:.1f} M env-steps: run.max_wall_time_s "
+                f"({config.run.max_wall_time_s:g} s) counts over the whole recipe; raise it in "
+                "the recipe and run again with --resume")
         state["done"].append(segment.name)
         _write_state(out, state)
         previous = run_dir

@@ -346,7 +346,10 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
     while True:
         wall = time.perf_counter() - start
         due = state["env_steps"] >= next_eval if by_steps else wall >= next_eval
-        if due or state["env_steps"] >= run.max_env_steps or wall >= run.max_wall_time_s:
+        # a run resumed at its end (or a segment that starts there) was evaluated at this point
+        evaluated = bool(state["curve"]) and state["curve"][-1]["env_steps"] == state["env_steps"]
+        if (due or state["env_steps"] >= run.max_env_steps or wall >= run.max_wall_time_s) \
+                and not evaluated:
             _evaluate_into(state, alg, vehicle, config, ranges, seed, wall, out,
                            randomization_source)
             next_eval = (state["env_steps"] + run.eval_interval_steps if by_steps

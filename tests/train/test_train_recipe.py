@@ -62,21 +62,25 @@ def test_the_shipped_recipe_is_the_configs_the_shipped_policy_was_trained_with()
      "does not go past the segment before (9)"),
     ({"schema": "atmo-recipe/1", "segments": [{"randomization": "missing.yaml"}]},
      "no such file"),
+    ({"schema": "atmo-recipe/1", "segments": [{"randomization": "bad.yaml"}]},
+     "segments[0].randomization"),
 ])
 def test_a_malformed_recipe_names_its_problem(tmp_path, data, message):
+    (tmp_path / "bad.yaml").write_text("schema: atmo-randomization/1\nparameters: 3\n")
     with pytest.raises(AtmoError) as error:
         parse_recipe(data, "r.yaml", tmp_path)
     assert message in str(error.value)
 
 
-def _recipe(tmp_path: Path) -> Path:
+def _recipe(tmp_path: Path, max_wall_time_s: float = 3600.0) -> Path:
     shutil.copy(BUNDLE / "training_randomization.yaml", tmp_path / "wide.yaml")
     path = tmp_path / "recipe.yaml"
     path.write_text(yaml.safe_dump({
         "schema": "atmo-recipe/1",
         "base": {"env": {"num_envs": NUM_ENVS}, "ppo": {"horizon": HORIZON},
                  "run": {"eval_interval_steps": 10**9, "eval_episodes": 8,
-                         "final_eval_episodes": 8, "checkpoint_interval": 2}},
+                         "final_eval_episodes": 8, "checkpoint_interval": 2,
+                         "max_wall_time_s": max_wall_time_s}},
         "segments": [
             {"config": {"run": {"max_env_steps": FIRST_END}}},
             {"randomization": "wide.yaml",
@@ -89,17 +93,33 @@ def _curve(run: Path) -> list[int]:
     return [int(row["env_steps"]) for row in csv.DictReader((run / "curve.csv").open())]
 
 
-def test_a_recipe_trains_its_segments_in_turn_and_a_finished_one_resumes_to_nothing(
-        tmp_path, capsys):
-    recipe, out = _recipe(tmp_path), tmp_path / "out"
-    args = ["recipe", str(recipe), "--seed", "3", "--no-progress", "-o", str(out)]
-    assert cli.main(args) == 0
+def _one_line(capsys) -> str:
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    return err[0]
+
+
+def test_a_recipe_trains_its_segments_in_turn_and_resumes_where_it_stopped(tmp_path, capsys):
+    out = tmp_path / "out"
+    args = ["recipe", str(tmp_path / "recipe.yaml"), "--seed", "3", "--no-progress",
+            "-o", str(out)]
+    # the wall-time limit counts over the whole recipe: a segment it stops is an error, not
+    # a finished segment, and a larger limit may be given on --resume
+    _recipe(tmp_path, max_wall_time_s=0.0)
+    assert cli.main(args) == 2
+    assert "run.max_wall_time_s" in _one_line(capsys)
+    assert json.loads((out / STATE_FILE).read_text())["done"] == []
+    assert cli.main(args) == 2  # an existing recipe needs --resume
+    assert "--resume" in _one_line(capsys)
+    _recipe(tmp_path)
+    assert cli.main([*args, "--resume"]) == 0
     printed = capsys.readouterr().out
+    assert "segment-1 of 2 (resumed)" in printed
     assert "segment-2 of 2 from segment-1" in printed and "wide.yaml" in printed
     second = out / "segment-2"
     assert f"policy bundle: {second / 'policy'}" in printed
     end = FIRST_END + 4 * BATCH
-    assert _curve(out / "segment-1") == [0, FIRST_END]
+    assert _curve(out / "segment-1") == [0, FIRST_END]  # the stop at 0 is evaluated once
     assert _curve(second) == [0, FIRST_END, end]  # one curve over the lineage
     run = yaml.safe_load((second / "run.yaml").read_text())
     assert run["started_from"] == str(out / "segment-1")
@@ -107,17 +127,27 @@ def test_a_recipe_trains_its_segments_in_turn_and_a_finished_one_resumes_to_noth
     meta = json.loads((second / "policy" / "policy.json").read_text())
     assert meta["training"]["config"]["stages"] == [{"at_update": 7, "reward": {"tilt": 1.2}}]
     assert meta["randomization"]["motor_time_constant"]["high"] == 0.25
-    assert json.loads((out / STATE_FILE).read_text())["done"] == ["segment-1", "segment-2"]
+    state = json.loads((out / STATE_FILE).read_text())
+    assert state["done"] == ["segment-1", "segment-2"]
     # compare reads a recipe's directory as its last finished segment
     assert compare_runs([out])["runs"][0]["run"] == str(second)
 
-    assert cli.main(args) == 2  # an existing recipe needs --resume
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "--resume" in err[0], err
     assert cli.main([*args, "--resume", "--seed", "4"]) == 2  # another seed is another recipe
-    assert "--seed 3" in capsys.readouterr().err
-    assert cli.main([*args, "--resume"]) == 0  # finished: nothing trains again
+    assert "--seed 3" in _one_line(capsys)
+    # a segment that finished training but was not recorded (killed while exporting) is
+    # exported again, not evaluated twice
+    _write = json.dumps({**state, "done": ["segment-1"]})
+    (out / STATE_FILE).write_text(_write)
+    assert cli.main([*args, "--resume"]) == 0
     assert _curve(second) == [0, FIRST_END, end]
+    assert json.loads((out / STATE_FILE).read_text())["done"] == ["segment-1", "segment-2"]
+    # a segment whose start is gone is one line, not a run from scratch
+    (out / STATE_FILE).write_text(_write)
+    shutil.rmtree(second)
+    (out / "segment-1" / "checkpoint.pt").unlink()
+    assert cli.main([*args, "--resume"]) == 2
+    assert "no checkpoint.pt" in _one_line(capsys)
+    assert not second.exists()
 
 
 def test_a_sweep_over_a_recipe_runs_it_once_per_seed(tmp_path):
@@ -126,8 +156,12 @@ def test_a_sweep_over_a_recipe_runs_it_once_per_seed(tmp_path):
                                       "-o", str(tmp_path / "sweep")])
     trials, configs = plan_trials(args, tmp_path / "sweep")
     assert [t.name for t in trials] == ["seed=1", "seed=2"] and len(configs) == 2
-    assert trials[1].argv() == ["recipe", str(recipe.resolve()), "--seed", "2", "--device",
-                                "cpu", "--no-progress", "-o", str(tmp_path / "sweep" / "seed=2")]
+    argv = ["recipe", str(recipe.resolve()), "--seed", "2", "--device", "cpu", "--no-progress",
+            "-o", str(tmp_path / "sweep" / "seed=2")]
+    assert trials[1].argv() == argv
+    (tmp_path / "sweep" / "seed=2").mkdir(parents=True)
+    (tmp_path / "sweep" / "seed=2" / STATE_FILE).write_text("{}")
+    assert trials[1].argv() == [*argv, "--resume"]  # a started recipe goes on
     mixed = build_parser().parse_args(["--recipe", str(recipe), "--set", "ppo.clip=0.1,0.2",
                                        "-o", str(tmp_path / "s")])
     with pytest.raises(AtmoError, match="does not combine"):
