@@ -29,12 +29,14 @@ The output directory holds ``segment-1`` ... ``segment-N`` (each an ordinary run
 last one's curve is the whole lineage's and its ``policy/`` the recipe's bundle),
 ``recipe.yaml`` (the recipe as it was last run) and ``recipe-state.json`` (the seed, the
 vehicle, the segments and which of them are finished). ``--resume`` skips the finished segments
-and resumes the interrupted one; it needs the same recipe, but for the wall-time limit.
+and resumes the interrupted one; it needs the same recipe, but for the wall-time limit (a
+randomization file counts by its name and contents, so the directory resumes after a move).
 """
 
 from __future__ import annotations
 
 import copy
+import hashlib
 import json
 import os
 from dataclasses import dataclass
@@ -170,15 +172,33 @@ def _read_state(out: Path) -> dict[str, Any]:
 
 def _fingerprint(segments: list[Segment]) -> list[dict[str, Any]]:
     """What a resumed recipe must keep: every segment's config, ranges and end. The wall-time
-    limit may change (it counts over the whole recipe, so a resume may need a larger one)."""
+    limit may change (it counts over the whole recipe, so a resume may need a larger one).
+    A randomization file counts by its name and contents, not its absolute path, so a recipe's
+    directory resumes in another checkout and refuses a changed file."""
     out = []
     for segment in segments:
         config = copy.deepcopy(segment.config)
         config.get("run", {}).pop("max_wall_time_s", None)
-        out.append({"name": segment.name, "config": config,
-                    "randomization": segment.randomization,
+        ranges = None
+        if segment.randomization is not None:
+            source = Path(segment.randomization)
+            ranges = {"file": source.name,
+                      "sha256": hashlib.sha256(source.read_bytes()).hexdigest()}
+        out.append({"name": segment.name, "config": config, "randomization": ranges,
                     "max_env_steps": segment.max_env_steps})
     return out
+
+
+def _first_difference(ran: list[dict[str, Any]], now: list[dict[str, Any]]) -> str:
+    """Where two fingerprints (:func:`_fingerprint`) part, in words."""
+    if len(ran) != len(now):
+        return f"it had {len(ran)} segments, this one has {len(now)}"
+    for before, after in zip(ran, now, strict=True):
+        keys = [key for key in ("config", "randomization", "max_env_steps")
+                if before.get(key) != after.get(key)]
+        if keys:
+            return f"{after['name']}'s {' and '.join(keys)} changed"
+    return "its segments changed"
 
 
 def _open_output(out: Path, recipe: str | Path, segments: list[Segment], seed: int,
@@ -195,7 +215,8 @@ def _open_output(out: Path, recipe: str | Path, segments: list[Segment], seed: i
             raise AtmoError(f"{out}: --resume needs the same --seed and --vehicle (it ran "
                             f"with --seed {state['seed']}, vehicle {state['vehicle'] or 'ATMO'})")
         if state["segments"] != fingerprint:
-            raise AtmoError(f"{out}: --resume needs the same recipe ({state['recipe']}; only "
+            raise AtmoError(f"{out}: --resume needs the same recipe ({state['recipe']}: "
+                            f"{_first_difference(state['segments'], fingerprint)}; only "
                             "run.max_wall_time_s may change)")
     else:
         if any((out / s.name).exists() for s in segments):

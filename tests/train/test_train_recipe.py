@@ -132,6 +132,21 @@ def test_a_recipe_trains_its_segments_in_turn_and_resumes_where_it_stopped(tmp_p
     # compare reads a recipe's directory as its last finished segment
     assert compare_runs([out])["runs"][0]["run"] == str(second)
 
+    # the directory resumes from another place (a randomization file counts by its name and
+    # contents, not its path) and refuses a changed file, naming the segment
+    moved = tmp_path / "moved"
+    moved.mkdir()
+    for name in ("recipe.yaml", "wide.yaml"):
+        shutil.copy(tmp_path / name, moved / name)
+    shutil.copytree(out, moved / "out")
+    moved_args = ["recipe", str(moved / "recipe.yaml"), "--seed", "3", "--no-progress",
+                  "--resume", "-o", str(moved / "out")]
+    assert cli.main(moved_args) == 0
+    assert capsys.readouterr().err == ""
+    (moved / "wide.yaml").write_text((moved / "wide.yaml").read_text() + "\n# edited\n")
+    assert cli.main(moved_args) == 2
+    assert "segment-2's randomization changed" in _one_line(capsys)
+
     assert cli.main([*args, "--resume", "--seed", "4"]) == 2  # another seed is another recipe
     assert "--seed 3" in _one_line(capsys)
     # a segment that finished training but was not recorded (killed while exporting) is
