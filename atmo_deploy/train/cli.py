@@ -42,10 +42,7 @@ def _train(argv: list[str]) -> int:
     parser.add_argument("--config", help="YAML overrides of the training config")
     parser.add_argument("--randomization", help="randomization.yaml from atmo-sysid "
                         "(default: the paper's ranges)")
-    parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
-                        help="where the networks train (simulation is always on the CPU)")
+    _add_seed_vehicle_device(parser)
     parser.add_argument("--resume", action="store_true",
                         help="continue from OUT/checkpoint.pt")
     parser.add_argument("--from", dest="start_from", metavar="RUN",
@@ -82,6 +79,15 @@ def _train(argv: list[str]) -> int:
     return 0
 
 
+def _add_seed_vehicle_device(parser: argparse.ArgumentParser) -> None:
+    """The options that ``atmo-train`` and ``atmo-train recipe`` share."""
+    parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the networks and the environments (default 0)")
+    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
+                        help="where the networks train (simulation is always on the CPU)")
+
+
 def _check_device(device: str) -> None:
     """A one-line error for --device cuda without a CUDA device."""
     if device == "cuda":
@@ -99,10 +105,7 @@ def _recipe(argv: list[str]) -> int:
         "--from), into OUT/segment-1 ... OUT/segment-N; the last one's policy/ is the bundle.")
     parser.add_argument("recipe", help="recipe YAML (schema atmo-recipe/1, e.g. "
                         "policies/atmo/recipe.yaml)")
-    parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--device", choices=("cpu", "cuda"), default="cpu",
-                        help="where the networks train (simulation is always on the CPU)")
+    _add_seed_vehicle_device(parser)
     parser.add_argument("--resume", action="store_true",
                         help="continue OUT: skip its finished segments, resume the interrupted "
                         "one")
@@ -143,7 +146,8 @@ def _eval(argv: list[str]) -> int:
                         help="observation noise")
     parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
     parser.add_argument("--randomization", help="randomization.yaml (default: paper ranges)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the episodes (parameters, pushes; default 0)")
     parser.add_argument("--edges", action="store_true",
                         help="also evaluate at the low and high ends of the T_m and latency "
                         "ranges (key 'edges')")
@@ -249,7 +253,8 @@ def _approach(argv: list[str]) -> int:
     parser.add_argument("--episodes", type=int, default=512)
     parser.add_argument("--window", type=float, default=1.5,
                         help="seconds before the first wheel contact (default 1.5)")
-    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--seed", type=int, default=0,
+                        help="seed of the episodes (parameters, pushes; default 0)")
     parser.add_argument("--vehicle", help="vehicle.yaml (default: ATMO)")
     parser.add_argument("--randomization", help="randomization.yaml (default: paper ranges)")
     parser.add_argument("--figure", help="write the profiles here (PNG)")
