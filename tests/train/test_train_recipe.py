@@ -5,6 +5,8 @@ import copy
 import csv
 import json
 import shutil
+import subprocess
+import sys
 from pathlib import Path
 
 import pytest
@@ -181,3 +183,34 @@ def test_a_sweep_over_a_recipe_runs_it_once_per_seed(tmp_path):
                                        "-o", str(tmp_path / "s")])
     with pytest.raises(AtmoError, match="does not combine"):
         plan_trials(mixed, tmp_path / "s")
+
+
+def _snapshot(run: Path, target: Path) -> set[str]:
+    script = BUNDLE.parent / "atmo-seeds" / "snapshot.py"
+    subprocess.run([sys.executable, str(script), str(run), str(target)], check=True)
+    return {str(p.relative_to(target)) for p in target.rglob("*") if p.is_file()}
+
+
+def test_a_snapshot_of_a_recipe_resumes_and_compares_from_another_place(tmp_path, capsys):
+    """policies/atmo-seeds/snapshot.py keeps what a seed needs between sessions: the state,
+    the checkpoint it goes on from, and the last finished segment's curve and bundle."""
+    args = ["recipe", str(tmp_path / "recipe.yaml"), "--seed", "3", "--no-progress"]
+    _recipe(tmp_path, max_wall_time_s=0.0)
+    assert cli.main([*args, "-o", str(tmp_path / "out")]) == 2  # stopped in segment-1
+    capsys.readouterr()
+    kept = _snapshot(tmp_path / "out", tmp_path / "snap")
+    assert kept == {"recipe-state.json", "recipe.yaml", "segment-1/config.yaml",
+                    "segment-1/run.yaml", "segment-1/checkpoint.pt", "segment-1/curve.csv",
+                    "segment-1/metrics.csv"}
+    _recipe(tmp_path)
+    assert cli.main([*args, "--resume", "-o", str(tmp_path / "snap")]) == 0
+    assert "segment-1 of 2 (resumed)" in capsys.readouterr().out
+    kept = _snapshot(tmp_path / "snap", tmp_path / "done")
+    assert not [name for name in kept if name.endswith(("checkpoint.pt", "curve.png"))]
+    assert {"segment-2/curve.csv", "segment-2/policy/policy.json",
+            "segment-1/config.yaml"} <= kept
+    summary = compare_runs([tmp_path / "done"])["runs"][0]
+    assert summary["run"] == str(tmp_path / "done" / "segment-2")
+    assert summary["env_steps"] == FIRST_END + 4 * BATCH
+    assert cli.main([*args, "--resume", "-o", str(tmp_path / "done")]) == 0  # nothing to train
+    assert "segment-2 of 2" not in capsys.readouterr().out
