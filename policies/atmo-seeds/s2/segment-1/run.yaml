@@ -1,0 +1,4 @@
+seed: 2
+randomization: paper defaults
+device: cpu
+raw_env_steps_per_s: 21697
