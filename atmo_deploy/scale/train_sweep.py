@@ -25,7 +25,6 @@ import contextlib
 import copy
 import itertools
 import json
-import os
 import re
 import sys
 import time
@@ -38,6 +37,7 @@ import yaml
 from tqdm import tqdm
 
 from atmo_deploy.errors import AtmoError
+from atmo_deploy.files import write_json_atomically
 from atmo_deploy.scale.cluster import LOCAL, TaskOutcome, connect, run_tasks
 
 STATE_FILE = "sweep.json"
@@ -277,12 +277,6 @@ def cpus_per_trial(args: argparse.Namespace, configs: list[dict]) -> float:
     return float(max(c.cpu_threads() for c in parsed))
 
 
-def _write_state(out: Path, state: dict[str, Any]) -> None:
-    partial = out / (STATE_FILE + ".partial")
-    partial.write_text(json.dumps(state, indent=2) + "\n")
-    os.replace(partial, out / STATE_FILE)
-
-
 def _write_configs(out: Path, trials: list[Trial], configs: list[dict]) -> None:
     (out / BOOK_DIR).mkdir(parents=True, exist_ok=True)
     for trial, config in zip(trials, configs, strict=True):
@@ -330,7 +324,7 @@ def sweep(argv: list[str], compare: Callable[[list[str]], int]) -> int:
         print(f"sweep: {len(trials)} trials ({len(trials) - len(todo)} already done) on Ray at "
               f"{cluster.address}: {cluster.cpus:g} CPUs, {cluster.gpus:g} GPUs; "
               f"{cpus:g} CPUs{' + 1 GPU' if gpus else ''} per trial", flush=True)
-        _write_state(out, state)
+        write_json_atomically(out / STATE_FILE, state)
         with tqdm(total=len(todo), desc="atmo-train sweep", unit="trial", file=sys.stderr,
                   disable=args.no_progress) as bar:
             def done(i: int, outcome: TaskOutcome) -> None:
@@ -344,7 +338,7 @@ def sweep(argv: list[str], compare: Callable[[list[str]], int]) -> int:
                     entry.update(status="failed", error=outcome.error)
                     tqdm.write(f"trial {trial.name}: FAILED: {outcome.error} "
                                f"(log: {trial.log_path})")
-                _write_state(out, state)
+                write_json_atomically(out / STATE_FILE, state)
                 bar.update(1)
 
             run_tasks(run_trial, todo, num_cpus=cpus, num_gpus=gpus, on_done=done)

@@ -38,7 +38,6 @@ from __future__ import annotations
 import copy
 import hashlib
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -46,6 +45,7 @@ from typing import Any
 import yaml
 
 from atmo_deploy.errors import AtmoError
+from atmo_deploy.files import write_json_atomically
 from atmo_deploy.policy import RUN_BUNDLE_DIR
 
 SCHEMA = "atmo-recipe/1"
@@ -150,12 +150,6 @@ def load_recipe(path: str | Path) -> list[Segment]:
     return parse_recipe(data, str(path), Path(path).resolve().parent)
 
 
-def _write_state(out: Path, state: dict[str, Any]) -> None:
-    partial = out / (STATE_FILE + ".partial")
-    partial.write_text(json.dumps(state, indent=2) + "\n")
-    os.replace(partial, out / STATE_FILE)
-
-
 def _read_state(out: Path) -> dict[str, Any]:
     try:
         state = json.loads((out / STATE_FILE).read_text())
@@ -226,7 +220,7 @@ def _open_output(out: Path, recipe: str | Path, segments: list[Segment], seed: i
                  "segments": fingerprint, "done": []}
     out.mkdir(parents=True, exist_ok=True)
     (out / RECIPE_COPY).write_text(Path(recipe).read_text())
-    _write_state(out, state)
+    write_json_atomically(out / STATE_FILE, state)
     return state
 
 
@@ -274,7 +268,7 @@ def run_recipe(recipe: str | Path, out_dir: str | Path, seed: int = 0, resume: b
                 f"({config.run.max_wall_time_s:g} s) counts over the whole recipe; raise it in "
                 "the recipe and run again with --resume")
         state["done"].append(segment.name)
-        _write_state(out, state)
+        write_json_atomically(out / STATE_FILE, state)
         previous = run_dir
     return out / segments[-1].name / RUN_BUNDLE_DIR
 

@@ -7,7 +7,6 @@ from __future__ import annotations
 import csv
 import json
 import math
-import os
 import statistics
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -19,6 +18,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 from atmo_deploy.errors import AtmoError
+from atmo_deploy.files import write_json_atomically
 from atmo_deploy.policy import METADATA_FILE, RUN_BUNDLE_DIR
 
 QUALITY_BAR = {"success_rate": 0.95, "touchdown_tilt_deg_mean": 65.0, "touchdown_speed_mean": 0.6}
@@ -201,7 +201,5 @@ def record_comparison(bundle_dir: str | Path, comparison: dict[str, Any]) -> Pat
         meta["training"]["seed_spread"] = comparison
     except (OSError, ValueError, KeyError, TypeError) as error:
         raise AtmoError(f"{path}: not a training bundle's metadata ({error})") from error
-    partial = path.with_suffix(".json.partial")
-    partial.write_text(json.dumps(meta, indent=2) + "\n")
-    os.replace(partial, path)
+    write_json_atomically(path, meta)
     return path

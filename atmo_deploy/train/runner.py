@@ -32,6 +32,7 @@ import torch
 import yaml
 from tqdm import tqdm
 
+from atmo_deploy.files import replace_atomically
 from atmo_deploy.landing import MAX_TOUCHDOWN_SPEED_M_S, SUCCESS_RADIUS_M
 from atmo_deploy.train.config import PPOConfig, TrainConfig
 from atmo_deploy.train.domain import DomainRanges
@@ -389,12 +390,12 @@ def train(config: TrainConfig, vehicle: Vehicle, ranges: DomainRanges, out_dir: 
                         tilt=f"{row['train_tilt_deg']:.0f}")
         if state["iteration"] % run.checkpoint_interval == 0:
             state["wall_s"] = time.perf_counter() - start
-            torch.save({"alg": alg.save(), "state": state}, checkpoint)
+            _save_checkpoint(checkpoint, alg, state)
     bar.close()
     metrics_file.close()
     loop.close()
     state["wall_s"] = time.perf_counter() - start
-    torch.save({"alg": alg.save(), "state": state}, checkpoint)
+    _save_checkpoint(checkpoint, alg, state)
     return _export_best(state, alg, vehicle, config, ranges, seed, out, randomization_source)
 
 
@@ -519,6 +520,13 @@ def _selected(state: dict[str, Any]) -> dict[str, Any] | None:
     row = state["curve"][state["best_row"]]
     return {"wall_s": row["wall_s"], "env_steps": row["env_steps"],
             "iteration": row["iteration"]}
+
+
+def _save_checkpoint(path: Path, alg: Any, state: dict[str, Any]) -> None:
+    """Write the resumable state (networks, optimiser, curve, best actor) atomically: a run
+    killed while it writes resumes from the checkpoint before."""
+    replace_atomically(path, lambda partial: torch.save({"alg": alg.save(), "state": state},
+                                                        partial))
 
 
 def _export_best(state: dict[str, Any], alg: Any, vehicle: Vehicle, config: TrainConfig,
