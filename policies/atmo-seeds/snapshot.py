@@ -17,8 +17,11 @@ import shutil
 import sys
 from pathlib import Path
 
+from atmo_deploy.policy import RUN_BUNDLE_DIR
+from atmo_deploy.train.recipe import RECIPE_COPY, STATE_FILE
+from atmo_deploy.train.runner import CHECKPOINT_FILE as CHECKPOINT
+
 KEPT_IN_EVERY_SEGMENT = ("config.yaml", "run.yaml")
-CHECKPOINT = "checkpoint.pt"
 
 
 def _copy(source: Path, target: Path) -> None:
@@ -31,21 +34,21 @@ def _copy(source: Path, target: Path) -> None:
 
 def snapshot(run: Path, target: Path) -> None:
     """Replace ``target`` with the resumable, comparable part of the recipe output ``run``."""
-    state = json.loads((run / "recipe-state.json").read_text())
+    state = json.loads((run / STATE_FILE).read_text())
     names = [segment["name"] for segment in state["segments"]]
     done: list[str] = state["done"]
     current = next((name for name in names if name not in done), None)
     if target.exists():
         shutil.rmtree(target)
     target.mkdir(parents=True)
-    for name in ("recipe-state.json", "recipe.yaml"):
+    for name in (STATE_FILE, RECIPE_COPY):
         _copy(run / name, target / name)
     for name in names:
         for file in KEPT_IN_EVERY_SEGMENT:
             _copy(run / name / file, target / name / file)
     if done:
         _copy(run / done[-1] / "curve.csv", target / done[-1] / "curve.csv")
-        _copy(run / done[-1] / "policy", target / done[-1] / "policy")
+        _copy(run / done[-1] / RUN_BUNDLE_DIR, target / done[-1] / RUN_BUNDLE_DIR)
     if current is None:
         return
     if (run / current / CHECKPOINT).is_file():
